@@ -1,0 +1,1 @@
+"""imogic_jax: stability-guaranteed reinforcement learning of contact-rich manipulation."""
