@@ -1,0 +1,159 @@
+"""Operational-space kinematics and control of a redundant arm relative to a fixed goal frame.
+
+Siciliano, Sciavicco, Villani, Oriolo, "Robotics: Modelling, Planning and Control", Springer
+2009: sec. 3.6 (the analytic Jacobian and the Euler-angle rate map), sec. 7.8 and 9.2.2
+(operational-space dynamics and control in the goal frame).
+
+The task state is the pose of a control site relative to the goal frame,
+
+    s = [R_g^T (p - p_g); phi],   phi = XYZ Euler angles of R_g^T R          (D = 6)
+
+with R_g^T R = Rx(phi_1) Ry(phi_2) Rz(phi_3). Its rate is sd = J_A(q) qd with the analytic
+Jacobian J_A = [R_g^T J_p; T(phi)^-1 R_g^T J_r], where T maps Euler rates to the angular
+velocity expressed in the goal frame (sec. 3.6), and the task-space inertia is
+Lambda = (J_A M^-1 J_A^T)^-1 (sec. 7.8). The joint torque that applies a task-space wrench u is
+
+    tau = J_A^T u + qfrc_bias - k_N M qd_N,   qd_N = (I - Jbar J_A) qd,   Jbar = M^-1 J_A^T Lambda
+
+qfrc_bias is MuJoCo's C(q, qd) qd + g(q), so both gravity and the joint-space Coriolis and
+centrifugal forces are compensated. The last term damps the motion in the null space of J_A
+(the elbow's self-motion of a 7-DOF arm); it is projected with the dynamically consistent
+null-space projector (I - J_A^T Jbar^T), so it produces no task-space acceleration and leaves the
+task-space dynamics, and with them the Lyapunov argument, untouched. Scaled by M, its gain k_N
+is a decay rate (1/s) of the null-space velocity qd_N.
+
+Euler-angle range: the branch with cos(phi_2) >= 0 is taken, phi_2 in [-pi/2, pi/2], continuous
+around phi = 0. As in Khader et al. (sec. V-B), the goal frame is oriented like the control site
+at the task's nominal orientation, so that phi stays near 0 and well inside +-pi/2 (T is
+singular at phi_2 = +-pi/2); the task keeps start orientations inside that range.
+
+Every function acts on one simulation's `Readings`; engines `vmap` them.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from imogic_jax.tasks.base import Readings
+
+
+class GoalFrame(NamedTuple):
+    """A frame fixed in the world (NumPy or JAX arrays)."""
+
+    position: jax.Array  # (3,)   world position of the origin
+    rotation: jax.Array  # (3, 3) world orientation (columns: the frame's axes)
+
+
+class TaskSpace(NamedTuple):
+    """The task-space quantities of one simulation at one instant."""
+
+    s: jax.Array  # (6,)          goal-frame position and XYZ Euler angles of the control site
+    sd: jax.Array  # (6,)         time derivative of s
+    jacobian: jax.Array  # (6, nv) analytic Jacobian J_A
+    inertia: jax.Array  # (6, 6)  task-space inertia Lambda
+
+
+def rotation_from_euler_xyz(angles: jax.Array) -> jax.Array:
+    """R = Rx(phi_1) Ry(phi_2) Rz(phi_3) for angles (3,); returns (3, 3)."""
+    (sa, sb, sc), (ca, cb, cc) = jnp.sin(angles), jnp.cos(angles)
+    return jnp.array(
+        [
+            [cb * cc, -cb * sc, sb],
+            [ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb],
+            [sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb],
+        ]
+    )
+
+
+def euler_xyz(rotation: jax.Array) -> jax.Array:
+    """XYZ Euler angles (3,) of a rotation matrix (3, 3), the branch with cos(phi_2) >= 0."""
+    r = rotation
+    return jnp.array(
+        [
+            jnp.arctan2(-r[1, 2], r[2, 2]),
+            jnp.arctan2(r[0, 2], jnp.hypot(r[0, 0], r[0, 1])),
+            jnp.arctan2(-r[0, 1], r[0, 0]),
+        ]
+    )
+
+
+def euler_rate_map(angles: jax.Array) -> jax.Array:
+    """T(phi) (3, 3) with omega = T(phi) phid, omega in the frame the angles are relative to.
+
+    omega = e_x phid_1 + Rx(phi_1) e_y phid_2 + Rx(phi_1) Ry(phi_2) e_z phid_3 (sec. 3.6).
+    """
+    sa, sb, _ = jnp.sin(angles)
+    ca, cb, _ = jnp.cos(angles)
+    return jnp.array([[1.0, 0.0, sb], [0.0, ca, -sa * cb], [0.0, sa, ca * cb]])
+
+
+def inverse_euler_rate_map(angles: jax.Array) -> jax.Array:
+    """T(phi)^-1 (3, 3) in closed form; singular at phi_2 = +-pi/2 (det T = cos phi_2)."""
+    sa, sb, _ = jnp.sin(angles)
+    ca, cb, _ = jnp.cos(angles)
+    return jnp.array([[cb, sa * sb, -ca * sb], [0.0, ca * cb, sa * cb], [0.0, -sa, ca]]) / cb
+
+
+def pose(readings: Readings, goal: GoalFrame) -> jax.Array:
+    """s (6,): goal-frame position and XYZ Euler angles of the control site."""
+    rotation_t = jnp.asarray(goal.rotation).T
+    position = rotation_t @ (readings.site_pos - jnp.asarray(goal.position))
+    return jnp.concatenate([position, euler_xyz(rotation_t @ readings.site_rot)])
+
+
+def analytic_jacobian(readings: Readings, goal: GoalFrame, angles: jax.Array) -> jax.Array:
+    """J_A (6, nv) = [R_g^T J_p; T(phi)^-1 R_g^T J_r] at the Euler angles `angles` (3,)."""
+    rotation_t = jnp.asarray(goal.rotation).T
+    translational = rotation_t @ readings.jacp
+    rotational = inverse_euler_rate_map(angles) @ (rotation_t @ readings.jacr)
+    return jnp.concatenate([translational, rotational], axis=0)
+
+
+def task_inertia(mass_matrix: jax.Array, jacobian: jax.Array) -> jax.Array:
+    """Lambda = (J M^-1 J^T)^-1 (D, D), symmetric positive definite away from singularities."""
+    mass_factor = jsl.cho_factor(mass_matrix)
+    mobility = jacobian @ jsl.cho_solve(mass_factor, jacobian.T)  # J M^-1 J^T
+    inertia = jsl.cho_solve(jsl.cho_factor(mobility), jnp.eye(jacobian.shape[0], dtype=mobility.dtype))
+    return 0.5 * (inertia + inertia.T)
+
+
+def task_space(readings: Readings, goal: GoalFrame) -> TaskSpace:
+    """s, sd = J_A qd, J_A and Lambda of the control site relative to `goal`."""
+    s = pose(readings, goal)
+    jacobian = analytic_jacobian(readings, goal, s[3:])
+    return TaskSpace(
+        s=s,
+        sd=jacobian @ readings.qvel,
+        jacobian=jacobian,
+        inertia=task_inertia(readings.mass_matrix, jacobian),
+    )
+
+
+def null_space_damping(
+    readings: Readings, jacobian: jax.Array, inertia: jax.Array, *, gain: float
+) -> jax.Array:
+    """-k_N M qd_N (nv,), the damping torque of the null-space motion.
+
+    M qd_N = M (I - Jbar J) qd = M qd - J^T Lambda J qd, with Jbar = M^-1 J^T Lambda; the torque
+    equals (I - J^T Jbar^T)(-k_N M qd), so that J M^-1 tau_N = 0.
+    """
+    momentum = readings.mass_matrix @ readings.qvel
+    return -gain * (momentum - jacobian.T @ (inertia @ (jacobian @ readings.qvel)))
+
+
+def joint_torque(
+    readings: Readings,
+    jacobian: jax.Array,
+    inertia: jax.Array,
+    wrench: jax.Array,
+    *,
+    null_space_gain: float,
+) -> jax.Array:
+    """tau (nv,) = J_A^T u + qfrc_bias - k_N M qd_N for a task-space wrench u (6,)."""
+    return (
+        jacobian.T @ wrench
+        + readings.bias
+        + null_space_damping(readings, jacobian, inertia, gain=null_space_gain)
+    )

@@ -1,0 +1,308 @@
+"""The 7-DOF peg-in-hole task of Khader et al. (RA-L 2021, sec. V-B).
+
+A Panda-like arm (`assets/arm7.xml`) holds a cylindrical peg (radius 24 mm, 50 mm long) pointing
+down, 10 cm to the side of and 5 cm above a square hole (inner half-width 25 mm, 30 mm deep), and
+must insert it at least 20 mm within 2 s at 100 Hz. The policy acts in operational space
+(`operational_space.py`): s is the peg tip's position and XYZ Euler angles relative to a goal
+frame at the centre of the hole's bottom, with the world's axes (z up), so that the nominal
+peg-down orientation has Euler angles 0.
+"""
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from imogic_jax.rollout.readings import as_jax, readings_from_mjdata
+from imogic_jax.tasks import operational_space
+from imogic_jax.tasks.base import Observation, Readings, Task, Timing
+
+ASSET = Path(__file__).parent / "assets" / "arm7.xml"
+
+_WALLS = ("wall_px", "wall_nx", "wall_py", "wall_ny")
+
+
+@dataclasses.dataclass(frozen=True)
+class PegReward:
+    """Weights of the authors' peg reward (after Levine et al. 2015):
+
+        shape(d) = w d^2 + v log(d^2 + a) - v log a
+        r = -shape(|position error|) - shape(|Euler angles|) - c_v |sd|^2 - c_f |u|^2
+
+    with both shape terms multiplied by `final_multiplier` at the final step. Distances in m and
+    rad, sd in m/s and rad/s, the wrench u in N and N m.
+    """
+
+    quadratic: float = 1.0  # w
+    log: float = 2.0  # v
+    log_offset: float = 1e-5  # a
+    velocity: float = 0.1
+    force: float = 0.01
+    final_multiplier: float = 20.0
+
+
+def shape(squared_distance: jax.Array, reward: PegReward) -> jax.Array:
+    """w d^2 + v log(d^2 + a) - v log a, from d^2; log1p keeps float32 accurate near 0."""
+    return reward.quadratic * squared_distance + reward.log * jnp.log1p(
+        squared_distance / reward.log_offset
+    )
+
+
+def position_cost(observation: Observation, reward: PegReward) -> jax.Array:
+    return shape(jnp.sum(observation.s[:3] ** 2), reward)
+
+
+def rotation_cost(observation: Observation, reward: PegReward) -> jax.Array:
+    return shape(jnp.sum(observation.s[3:] ** 2), reward)
+
+
+def velocity_cost(observation: Observation, reward: PegReward) -> jax.Array:
+    return reward.velocity * jnp.sum(observation.sd**2)
+
+
+def force_cost(wrench: jax.Array, reward: PegReward) -> jax.Array:
+    return reward.force * jnp.sum(wrench**2)
+
+
+class PegInHole(Task):
+    """Peg-in-hole with a 7-DOF arm in operational space (D = 6).
+
+    Args:
+      reward: the reward weights.
+      timestep: the physics step (s); it must divide the 10 ms control period and be at most
+        2 ms, so that the contacts' 4 ms solref time constant spans two steps or more.
+      null_space_gain: decay rate (1/s) of the arm's null-space (self-motion) velocity under the
+        controller's null-space damping; 10/s settles the elbow in about 0.3 s and, times the
+        10 ms control period, stays far below the zero-order hold's stability limit of 2.
+    """
+
+    control_dt = 0.01
+    horizon = 200
+    success_depth = 0.02  # m below the hole's rim
+    # Nominal start of the peg tip relative to the centre of the hole's rim (m, goal-frame axes).
+    start_offset = (0.0, 0.10, 0.05)
+    # sample_initial_qpos draws the tip uniformly within +- this box (m) around the nominal start.
+    start_half_size = (0.02, 0.02, 0.02)
+    # validate_initial_qpos's workspace: the tip's goal-frame position within this box (m; z = 0
+    # is the hole's bottom and the table top) and every Euler angle within +- pi/4, well inside
+    # the +- pi/2 where the Euler-angle rate map is invertible.
+    workspace_low = (-0.2, -0.2, 0.0)
+    workspace_high = (0.2, 0.2, 0.25)
+    workspace_max_angle = np.pi / 4
+    # The IK's preferred posture in the null space: elbow up, wrist above the peg.
+    rest_posture = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.0)
+
+    def __init__(
+        self,
+        *,
+        reward: PegReward = PegReward(),
+        timestep: float = 0.002,
+        null_space_gain: float = 10.0,
+    ):
+        num_substeps = round(self.control_dt / timestep) if timestep > 0.0 else 0
+        if not 0.0 < timestep <= 0.002 or abs(num_substeps * timestep - self.control_dt) > 1e-12:
+            raise ValueError(
+                f"timestep {timestep} s must divide the control period {self.control_dt} s and be"
+                " at most 0.002 s (the contacts' solref time constant is 0.004 s)"
+            )
+        self.name = "peg_in_hole"
+        self.reward_weights = reward
+        self.null_space_gain = null_space_gain
+        self.model = mujoco.MjModel.from_xml_path(str(ASSET))
+        self.model.opt.timestep = timestep
+        self.dim = 6
+        self.timing = Timing(
+            control_dt=self.control_dt, num_substeps=num_substeps, horizon=self.horizon
+        )
+        self.site_id = self.model.site("peg_tip").id
+        self.body_id = int(self.model.site_bodyid[self.site_id])
+        self._joint_range = self.model.jnt_range.copy()  # (nq, 2): every joint is a limited hinge
+
+        data = mujoco.MjData(self.model)
+        mujoco.mj_kinematics(self.model, data)
+        goal_id = self.model.site("goal").id
+        self.goal = operational_space.GoalFrame(
+            position=data.site_xpos[goal_id].copy(),
+            rotation=data.site_xmat[goal_id].reshape(3, 3).copy(),
+        )
+        walls = [self.model.geom(name).id for name in _WALLS]
+        # The walls are boxes aligned with the goal frame: the opening's half-width is the
+        # inner faces' distance from the hole's axis, the depth the walls' top above the goal.
+        centres = (data.geom_xpos[walls] - self.goal.position) @ self.goal.rotation
+        half_sizes = self.model.geom_size[walls]
+        self.hole_half_width = float(np.min(np.max(np.abs(centres[:, :2]) - half_sizes[:, :2], 1)))
+        self.hole_depth = float(np.max(centres[:, 2] + half_sizes[:, 2]))
+
+        rim = self.goal.position + self.goal.rotation @ np.array([0.0, 0.0, self.hole_depth])
+        self._start_tip = rim + self.goal.rotation @ np.asarray(self.start_offset)
+        self._initial_qpos = self.solve_ik(self._start_tip, start=np.asarray(self.rest_posture))
+        self.validate_initial_qpos(self._initial_qpos)
+
+        data.qpos[:] = self._initial_qpos
+        start = self.observe(as_jax(readings_from_mjdata(self.model, data, self.site_id, self.body_id)))
+        self._initial_state = np.asarray(start.s)
+        self._initial_inertia = np.asarray(start.inertia)
+
+    # ---- the policy's interface -------------------------------------------------------------
+
+    def observe(self, readings: Readings) -> Observation:
+        task = operational_space.task_space(readings, self.goal)
+        return Observation(s=task.s, sd=task.sd, inertia=task.inertia)
+
+    def command(self, readings: Readings, observation: Observation, wrench: jax.Array) -> jax.Array:
+        """Motor controls (nu = nv, gear 1): tau = J_A^T u + qfrc_bias - k_N M qd_N."""
+        jacobian = operational_space.analytic_jacobian(readings, self.goal, observation.s[3:])
+        return operational_space.joint_torque(
+            readings, jacobian, observation.inertia, wrench, null_space_gain=self.null_space_gain
+        )
+
+    def reward_terms(
+        self, observation: Observation, wrench: jax.Array, is_final: jax.Array
+    ) -> dict[str, jax.Array]:
+        weights = self.reward_weights
+        final = jnp.where(is_final, weights.final_multiplier, 1.0)
+        return {
+            "position": -final * position_cost(observation, weights),
+            "rotation": -final * rotation_cost(observation, weights),
+            "velocity": -velocity_cost(observation, weights),
+            "force": -force_cost(wrench, weights),
+        }
+
+    def insertion_depth(self, observation: Observation) -> jax.Array:
+        """Depth (m) of the peg tip below the hole's rim; negative above it."""
+        return self.hole_depth - observation.s[2]
+
+    def success(self, observation: Observation) -> jax.Array:
+        """Inserted at least 20 mm: the tip that deep below the rim, and laterally within the
+        opening (a tip below the rim's height outside the walls is on the table, not in the
+        hole)."""
+        inside = jnp.all(jnp.abs(observation.s[:2]) <= self.hole_half_width)
+        return inside & (self.insertion_depth(observation) >= self.success_depth)
+
+    def position_error(self, observation: Observation) -> jax.Array:
+        return jnp.linalg.norm(observation.s[:3])
+
+    # ---- start states -----------------------------------------------------------------------
+
+    @property
+    def initial_state(self) -> np.ndarray:
+        """s0 (D,): the task state at `initial_qpos()`, for the informative initialisation."""
+        return self._initial_state.copy()
+
+    @property
+    def initial_inertia(self) -> np.ndarray:
+        """Lambda (D, D): the task-space inertia at `initial_qpos()`, for critical damping.
+
+        Translation and rotation are strongly coupled at the peg tip (Lambda_xx = 10 kg, but a
+        force along x meets an apparent inertia 1 / (Lambda^-1)_xx = 2.1 kg). Per-axis critical
+        damping from the diagonal of Lambda therefore overdamps in the sense that matters under
+        the 10 ms zero-order hold: with isotropic 2000 N/m it gives dt * max eig(Lambda^-1 D) =
+        2.06 > 2 and the arm goes unstable; from the apparent inertias it is 1.09. Keep
+        dt * max eig(Lambda^-1 D) below 2 (and sqrt(max eig(Lambda^-1 S)) dt below 1)."""
+        return self._initial_inertia.copy()
+
+    def initial_qpos(self) -> np.ndarray:
+        """The peg pointing down, its tip 10 cm to the side (+y) of and 5 cm above the centre of
+        the hole's rim; solved by IK at construction. (nq,)"""
+        return self._initial_qpos.copy()
+
+    def sample_initial_qpos(self, rng: np.random.Generator, num: int) -> np.ndarray:
+        """The peg pointing down, its tip uniform within +- `start_half_size` around the nominal
+        start, each solved by IK from `initial_qpos()`. (num, nq)"""
+        half = np.asarray(self.start_half_size)
+        offsets = rng.uniform(-half, half, size=(num, 3))  # goal-frame axes
+        targets = self._start_tip + offsets @ self.goal.rotation.T
+        qpos = np.stack([self.solve_ik(target) for target in targets])
+        self.validate_initial_qpos(qpos)
+        return qpos
+
+    def validate_initial_qpos(self, qpos: np.ndarray) -> None:
+        """Raise ValueError naming the first problem found in start configurations (..., nq):
+        a joint outside its range, the peg penetrating a wall or the table, or the tip outside
+        the workspace box (`workspace_low`, `workspace_high`, `workspace_max_angle`)."""
+        qpos = np.asarray(qpos, dtype=float)
+        nq = self.model.nq
+        if qpos.shape[-1:] != (nq,):
+            raise ValueError(f"initial qpos must have shape (..., {nq}), got {qpos.shape}")
+        flat = qpos.reshape(-1, nq)
+        if not np.all(np.isfinite(flat)):
+            raise ValueError("initial qpos must be finite")
+        low, high = self._joint_range.T
+        data = mujoco.MjData(self.model)
+        for index, q in enumerate(flat):
+            where = f"initial qpos #{index}"
+            outside = np.flatnonzero((q < low) | (q > high))
+            if outside.size:
+                j = outside[0]
+                raise ValueError(
+                    f"{where}: joint{j + 1} = {q[j]:.4f} rad is outside its range "
+                    f"[{low[j]:.4f}, {high[j]:.4f}]"
+                )
+            data.qpos[:] = q
+            mujoco.mj_fwdPosition(self.model, data)
+            for contact in data.contact[: data.ncon]:
+                if contact.dist < 0.0:
+                    names = [self.model.geom(g).name for g in contact.geom]
+                    raise ValueError(
+                        f"{where}: the peg penetrates {names[1 - names.index('peg')]} by "
+                        f"{-contact.dist * 1e3:.2f} mm; start it in free space"
+                    )
+            self._check_workspace(where, data)
+
+    def _check_workspace(self, where: str, data: mujoco.MjData) -> None:
+        position = (data.site_xpos[self.site_id] - self.goal.position) @ self.goal.rotation
+        angles = np.asarray(
+            operational_space.euler_xyz(
+                self.goal.rotation.T @ data.site_xmat[self.site_id].reshape(3, 3)
+            )
+        )
+        low, high = np.asarray(self.workspace_low), np.asarray(self.workspace_high)
+        if np.any(position < low) or np.any(position > high):
+            raise ValueError(
+                f"{where}: the peg tip at {np.round(position, 4).tolist()} m (goal frame) is "
+                f"outside the workspace box {list(self.workspace_low)} .. "
+                f"{list(self.workspace_high)}"
+            )
+        if np.any(np.abs(angles) > self.workspace_max_angle):
+            raise ValueError(
+                f"{where}: the peg's XYZ Euler angles {np.round(angles, 3).tolist()} rad exceed "
+                f"+-{self.workspace_max_angle:.4f} rad from pointing down"
+            )
+
+    def solve_ik(self, tip_position: np.ndarray, *, start: np.ndarray | None = None) -> np.ndarray:
+        """Joint positions (nq,) that put the peg tip at the world position `tip_position` (3,)
+        with the peg pointing down (the goal frame's orientation); not checked for validity.
+
+        Damped least squares on the 6-D pose error plus a step towards `rest_posture` projected
+        onto the Jacobian's null space, from `start` (default: `initial_qpos()`); deterministic,
+        about 30 iterations from a nearby start. Joint limits are enforced by clipping.
+        """
+        model, site = self.model, self.site_id
+        data = mujoco.MjData(model)
+        jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        target_rot = self.goal.rotation
+        rest = np.asarray(self.rest_posture)
+        q = (self._initial_qpos if start is None else np.asarray(start, dtype=float)).copy()
+        for _ in range(200):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_comPos(model, data)
+            mujoco.mj_jacSite(model, data, jacp, jacr, site)
+            rot = data.site_xmat[site].reshape(3, 3)
+            error = np.concatenate(
+                [
+                    tip_position - data.site_xpos[site],
+                    0.5 * np.sum(np.cross(rot.T, target_rot.T), axis=0),
+                ]
+            )
+            jac = np.vstack([jacp, jacr])
+            step = jac.T @ np.linalg.solve(jac @ jac.T + 1e-6 * np.eye(6), error)
+            null = np.eye(model.nv) - np.linalg.pinv(jac) @ jac
+            step += null @ (0.5 * (rest - q))
+            q = np.clip(q + step, *self._joint_range.T)
+            if np.linalg.norm(step) < 1e-9:
+                return q
+        raise RuntimeError(f"IK for the peg tip at {tip_position} did not converge: {error}")
