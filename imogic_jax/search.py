@@ -1,0 +1,618 @@
+"""Stability-guaranteed policy search: Algorithm 1 of Khader et al., in evosax style.
+
+Three tiers, as in evosax: `SearchConfig` is the static structure (K, D, N_s, N_e, block
+layout); `SearchParams` holds traced hyperparameters, so that many betas can be vmapped in one
+program; `SearchState` is the sampling distribution q(theta | Phi) of eq. (8):
+
+    attractors [mu_1; ...; mu_K] ~ N(attractor_mean, attractor_cov)
+    S0, D0, S_k, D_k             ~ Wishart(mean, dof)   (6-D block-diagonal: two 3x3 Wisharts)
+    l_k                          ~ 1-D Wishart (a Gamma) (mean, dof)
+
+`ask(key, state, params)` samples `N_s` parameter sets, each satisfying the stability
+conditions of eq. (6) as `policy.is_stable` checks them (see `imogic_jax.distributions` for the
+numerical guarantee). `tell(population, returns, state, params)` is lines 5-9 of Alg. 1: the
+`N_e` best returns are the elites; the Gaussian is refitted by maximum likelihood and every
+Wishart/Gamma factor follows the update law eq. (7),
+
+    mean <- mean of the elites                                            (7a)
+    dof  <- min(max_dof, dof * exp(gamma * beta * (R_e - R_b) / |R_b|))    (7b)
+
+with `R_e` the elites' mean return and `R_b` the mean return of all samples. Returns are negative
+costs, hence `|R_b|`: with `R_b` as printed in the paper the dof would shrink. Since
+`R_e >= R_b`, no dof ever falls.
+
+Equation numbers follow the paper's source (`paper/stability-guaranteed-rl.tex`), where the
+update law is eq. (7) (REFERENCE.md calls it eq. (8)) and the sampling distribution eq. (8).
+
+Every function on states is pure and jittable; `jax.jit(jax.vmap(ask))` and
+`jax.jit(jax.vmap(tell))` run independent searches (states, keys, and `SearchParams` such as
+several betas) in one program. The initialisers validate concrete inputs and are not jittable.
+"""
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+
+from imogic_jax.distributions import entropy_gamma, wishart_entropy, wishart_sample
+from imogic_jax.policy import IMogicParams, is_stable
+
+# The positive-definite factors, named as the fields of `IMogicParams` they sample.
+FACTORS = ("base_stiffness", "base_damping", "stiffness", "damping", "sharpness")
+_BLOCK_DIM = 3  # 6-D arm: translation and rotation blocks
+_MAX_DOF_LIMIT = 1e7  # largest dof at which the samplers are tested positive definite
+
+
+def _require(condition: bool, name: str, value, allowed: str) -> None:
+    if not condition:
+        raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchConfig:
+    """Static structure of a search; hashable, and a static (leafless) pytree node.
+
+    Attributes:
+        num_components: K >= 0, the number of i-MOGIC mixture components.
+        dim: D >= 1, the dimension of the policy's state s.
+        num_samples: N_s, the population size of one iteration.
+        num_elites: N_e, with 1 <= N_e < N_s.
+        block_diagonal: sample every 6x6 matrix as two independent 3x3 Wisharts (translation
+            and rotation), as the authors do for the arm; only with dim == 6.
+    """
+
+    num_components: int
+    dim: int
+    num_samples: int = 15
+    num_elites: int = 3
+    block_diagonal: bool = False
+
+    def __post_init__(self):
+        _require(
+            _is_int(self.num_components) and self.num_components >= 0,
+            "SearchConfig.num_components", self.num_components, "an integer K >= 0",
+        )
+        _require(_is_int(self.dim) and self.dim >= 1, "SearchConfig.dim", self.dim,
+                 "an integer D >= 1")
+        _require(_is_int(self.num_samples) and self.num_samples >= 2,
+                 "SearchConfig.num_samples", self.num_samples, "an integer N_s >= 2")
+        _require(
+            _is_int(self.num_elites) and 1 <= self.num_elites < self.num_samples,
+            "SearchConfig.num_elites", self.num_elites,
+            f"an integer with 1 <= num_elites < num_samples = {self.num_samples}",
+        )
+        _require(
+            isinstance(self.block_diagonal, bool) and (not self.block_diagonal or self.dim == 6),
+            "SearchConfig.block_diagonal", self.block_diagonal,
+            f"False, or True only with dim == 6 (got dim = {self.dim})",
+        )
+
+    @property
+    def num_blocks(self) -> int:
+        """B, the number of independent Wishart blocks of each D x D matrix."""
+        return self.dim // _BLOCK_DIM if self.block_diagonal else 1
+
+    @property
+    def block_dim(self) -> int:
+        """d = D / B, the dimension of each Wishart block."""
+        return self.dim // self.num_blocks
+
+
+jax.tree_util.register_static(SearchConfig)
+
+
+class SearchParams(NamedTuple):
+    """Traced hyperparameters of `tell` (each a scalar; vmap adds a leading axis)."""
+
+    beta: jax.Array  # ()  exploitation rate beta > 0 of eq. (7b)
+    attractor_variance_floor: jax.Array  # ()  added to the attractors' MLE covariance, x I
+    max_dof: jax.Array  # ()  upper bound on every dof
+
+
+def make_params(
+    *, beta: float = 1.0, attractor_variance_floor: float = 1e-6, max_dof: float = 1e7
+) -> SearchParams:
+    """Validated `SearchParams` from concrete values.
+
+    Args:
+        beta: the rate beta of eq. (7b); the paper uses 1 (block tasks) and 10 (peg).
+        attractor_variance_floor: added as `floor * I` to the maximum-likelihood covariance of the
+            elite attractors, which is singular whenever N_e <= K * D (N_e = 3 and K * D up to
+            16 in the paper). In squared units of s (m^2, rad^2): the default 1e-6 keeps a
+            standard deviation of 1 mm (1 mrad) in the directions the elites do not span.
+        max_dof: bound on every dof, which otherwise overflows to inf within about 20 iterations
+            on log-shaped rewards (REFERENCE.md section 6). It should exceed the initial dofs;
+            at most 1e7, the range in which samples are tested positive definite.
+
+    Returns:
+        The parameters as float32 scalars.
+    """
+    for name, value in (("beta", beta), ("attractor_variance_floor", attractor_variance_floor)):
+        _require(_is_number(value) and value > 0, name, value, "a finite number > 0")
+    _require(_is_number(max_dof) and 2.0 <= max_dof <= _MAX_DOF_LIMIT, "max_dof", max_dof,
+             f"a number with 2 <= max_dof <= {_MAX_DOF_LIMIT:g}")
+    return SearchParams(*(jnp.asarray(value, jnp.float32)
+                          for value in (beta, attractor_variance_floor, max_dof)))
+
+
+def _is_number(value) -> bool:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return False
+    return not isinstance(value, bool) and math.isfinite(number)
+
+
+class WishartFactor(NamedTuple):
+    """Wishart distributions of a batch of d x d SPD matrices, in mean / dof form."""
+
+    mean: jax.Array  # (*batch, d, d)  E[M] = dof * W
+    dof: jax.Array  # (*batch,)        nu > d - 1
+    gamma: jax.Array  # ()             -d ln(nu)/dH of eq. (7b), at the initial dof
+
+
+class SearchState(NamedTuple):
+    """The sampling distribution of eq. (8); B blocks of size d per matrix ((1, D) or (2, 3))."""
+
+    attractor_mean: jax.Array  # (K * D,)       mean of [mu_1; ...; mu_K]
+    attractor_cov: jax.Array  # (K * D, K * D)  its covariance
+    base_stiffness: WishartFactor  # mean (B, d, d), dof (B,)        S0
+    base_damping: WishartFactor  # mean (B, d, d), dof (B,)          D0
+    stiffness: WishartFactor  # mean (K, B, d, d), dof (K, B)        S_k
+    damping: WishartFactor  # mean (K, B, d, d), dof (K, B)          D_k
+    sharpness: WishartFactor  # mean (K, 1, 1), dof (K,)             l_k (1-D Wishart = Gamma)
+    count: jax.Array  # ()  number of `tell` calls so far
+    config: SearchConfig  # static
+
+
+def _split_blocks(matrices, num_blocks: int):
+    """The diagonal blocks (..., B, d, d) of (..., D, D) numpy or jax matrices."""
+    *batch, dim, _ = matrices.shape
+    size = dim // num_blocks
+    blocks = matrices.reshape(*batch, num_blocks, size, num_blocks, size)
+    blocks = blocks.diagonal(axis1=-4, axis2=-2)  # (..., d, d, B)
+    rank = blocks.ndim
+    return blocks.transpose(*range(rank - 3), rank - 1, rank - 3, rank - 2)
+
+
+def _assemble_blocks(blocks: jax.Array) -> jax.Array:
+    """The block-diagonal (..., B d, B d) matrices of blocks (..., B, d, d), exactly."""
+    *batch, num_blocks, size, _ = blocks.shape
+    on_diagonal = jnp.eye(num_blocks, dtype=bool)[:, None, :, None]  # (B, 1, B, 1)
+    full = jnp.where(on_diagonal, blocks[..., :, :, None, :], 0.0)  # (..., B, d, B, d)
+    return full.reshape(*batch, num_blocks * size, num_blocks * size)
+
+
+def _as_matrices(name: str, values: jax.Array, num_blocks: int) -> jax.Array:
+    """An `IMogicParams` field (*lead, ...) in its factor's layout (*lead, *batch, d, d)."""
+    return values[..., None, None] if name == "sharpness" else _split_blocks(values, num_blocks)
+
+
+def _as_params(name: str, matrices: jax.Array) -> jax.Array:
+    """Inverse of `_as_matrices`."""
+    return matrices[..., 0, 0] if name == "sharpness" else _assemble_blocks(matrices)
+
+
+def critical_damping(inertia, stiffness) -> np.ndarray:
+    """The damping that critically damps `stiffness` for `inertia`.
+
+    D = 2 M^{1/2} (M^{-1/2} S M^{-1/2})^{1/2} M^{1/2}, the unique SPD D with D M^{-1} D = 4 S
+    (2 sqrt(m s) in 1-D).
+
+    Args:
+        inertia: `(..., D, D)` SPD inertia M.
+        stiffness: `(..., D, D)` SPD stiffness S.
+
+    Returns:
+        `(..., D, D)` float64 SPD damping.
+    """
+    inertia = np.asarray(inertia, np.float64)
+    stiffness = np.asarray(stiffness, np.float64)
+    square = inertia.ndim >= 2 and inertia.shape[-1] == inertia.shape[-2]
+    _require(square and inertia.shape == stiffness.shape,
+             "critical_damping shapes", (inertia.shape, stiffness.shape),
+             "two (..., D, D) arrays of one shape")
+    root, inverse_root = _matrix_power(inertia, 0.5), _matrix_power(inertia, -0.5)
+    return 2.0 * root @ _matrix_power(inverse_root @ stiffness @ inverse_root, 0.5) @ root
+
+
+def _matrix_power(matrix: np.ndarray, power: float) -> np.ndarray:
+    eigenvalues, vectors = np.linalg.eigh(0.5 * (matrix + np.swapaxes(matrix, -1, -2)))
+    return (vectors * eigenvalues[..., None, :] ** power) @ np.swapaxes(vectors, -1, -2)
+
+
+def _spd(name: str, value, dim: int, *, allow_scalar: bool) -> np.ndarray:
+    """`value` as a validated (D, D) float64 SPD matrix (a scalar means `value * I`)."""
+    matrix = np.asarray(value, np.float64)
+    allowed = f"a symmetric positive definite ({dim}, {dim}) matrix (D = {dim})"
+    if allow_scalar:
+        allowed += " or a positive scalar"
+        if matrix.ndim == 0:
+            matrix = matrix * np.eye(dim)
+    _require(matrix.shape == (dim, dim), f"{name} (shape)", matrix.shape, allowed)
+    scale = np.max(np.abs(matrix), initial=0.0)
+    symmetric = np.all(np.isfinite(matrix)) and np.all(np.abs(matrix - matrix.T) <= 1e-6 * scale)
+    matrix = 0.5 * (matrix + matrix.T)
+    _require(symmetric and _cholesky_exists(matrix), name, np.asarray(value).tolist(),
+             allowed + ", positive definite in float32 too (its Cholesky factor must exist)")
+    return matrix
+
+
+def _check_block_diagonal(config: SearchConfig, name: str, matrix: np.ndarray) -> None:
+    if config.block_diagonal:
+        _require(not np.any(matrix[:_BLOCK_DIM, _BLOCK_DIM:]), name, matrix.tolist(),
+                 "a block-diagonal matrix (no translation-rotation coupling) when "
+                 "block_diagonal=True")
+
+
+def _cholesky_exists(matrix: np.ndarray) -> bool:
+    try:
+        np.linalg.cholesky(matrix)
+        np.linalg.cholesky(matrix.astype(np.float32))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _make_state(
+    config: SearchConfig,
+    *,
+    base_stiffness: np.ndarray,
+    base_damping: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    dof: float,
+    sharpness: float,
+    sharpness_dof: float,
+    attractor_variances: np.ndarray,
+) -> SearchState:
+    """A state from validated (D, D) means, the matrices' dof and the attractors' (D,) variances."""
+    num_blocks, size, num = config.num_blocks, config.block_dim, config.num_components
+    matrix_gamma = entropy_gamma(size, dof)
+
+    def matrix_factor(mean: np.ndarray, batch: tuple[int, ...]) -> WishartFactor:
+        return WishartFactor(
+            mean=np.broadcast_to(_split_blocks(mean, num_blocks), (*batch, num_blocks, size, size)),
+            dof=np.full((*batch, num_blocks), dof),
+            gamma=matrix_gamma,
+        )
+
+    state = SearchState(
+        attractor_mean=np.zeros(num * config.dim),
+        attractor_cov=np.diag(np.tile(attractor_variances, num)),
+        base_stiffness=matrix_factor(base_stiffness, ()),
+        base_damping=matrix_factor(base_damping, ()),
+        stiffness=matrix_factor(stiffness, (num,)),
+        damping=matrix_factor(damping, (num,)),
+        sharpness=WishartFactor(
+            mean=np.full((num, 1, 1), sharpness),
+            dof=np.full((num,), sharpness_dof),
+            gamma=entropy_gamma(1, sharpness_dof),
+        ),
+        count=np.zeros((), np.int32),
+        config=config,
+    )
+    # Built in NumPy, converted once: float64 -> float32.
+    return jax.tree.map(
+        lambda leaf: jnp.asarray(leaf, jnp.float32 if np.issubdtype(leaf.dtype, np.floating) else None),
+        state,
+    )
+
+
+def _check_positive(name: str, value) -> None:
+    _require(_is_number(value) and value > 0, name, value, "a finite number > 0")
+
+
+def _check_dof(name: str, value, dim: int) -> None:
+    _require(_is_number(value) and value > dim - 1, name, value,
+             f"a finite number > {dim - 1} (Wishart dimension {dim} minus 1)")
+
+
+def init_uninformative(
+    config: SearchConfig,
+    *,
+    stiffness=1.0,
+    damping=1.0,
+    attractor_variance: float = 1.0,
+    sharpness: float = 1.0,
+) -> SearchState:
+    """The uninformative initialisation of the block tasks (paper section V-A).
+
+    Every Wishart at the least informative dof, `d + 1` (d = D, or 3 per block when
+    block-diagonal), the sharpness Gammas at dof 2 (the 1-D Wishart's D + 1), attractors
+    ~ N(0, attractor_variance * I). `gamma` of each factor is `entropy_gamma` at its dof.
+
+    Args:
+        config: the search structure.
+        stiffness: mean of S0 and of every S_k: a positive scalar (times I) or a (D, D) SPD
+            matrix (block-diagonal when `config.block_diagonal`).
+        damping: mean of D0 and of every D_k, as `stiffness`; e.g. `critical_damping(m I, s I)`
+            for the authors' block script (base stiffness 10, damping 2 sqrt(m s)).
+        attractor_variance: variance of each attractor coordinate, > 0.
+        sharpness: mean of every l_k, > 0.
+
+    Returns:
+        The initial `SearchState` (count 0).
+    """
+    stiffness = _spd("stiffness", stiffness, config.dim, allow_scalar=True)
+    damping = _spd("damping", damping, config.dim, allow_scalar=True)
+    _check_block_diagonal(config, "stiffness", stiffness)
+    _check_block_diagonal(config, "damping", damping)
+    _check_positive("attractor_variance", attractor_variance)
+    _check_positive("sharpness", sharpness)
+    return _make_state(
+        config,
+        base_stiffness=stiffness,
+        base_damping=damping,
+        stiffness=stiffness,
+        damping=damping,
+        dof=config.block_dim + 1.0,
+        sharpness=sharpness,
+        sharpness_dof=2.0,
+        attractor_variances=np.full(config.dim, attractor_variance),
+    )
+
+
+def init_informative(
+    config: SearchConfig,
+    *,
+    inertia,
+    base_stiffness,
+    initial_position,
+    dof: float = 30.0,
+    sharpness_dof: float = 20.0,
+    sharpness: float = 1.0,
+) -> SearchState:
+    """The informative initialisation of the peg task (paper section V-B).
+
+    `E[D0]` critically damps `E[S0]` for the inertia, `E[S_k] = E[S0] / 4` with `E[D_k]` its
+    critical damping; the attractors have mean 0 (the goal) and a diagonal covariance under
+    which `initial_position` is one Mahalanobis unit from the goal: with n non-zero
+    coordinates, each has variance `n * s_i^2` and so contributes 1/n. Zero coordinates do not
+    enter that distance; they get the smallest of those variances, so the attractors explore
+    them no more widely than any displaced coordinate. When `config.block_diagonal`, the damping
+    of each block is critical for the matching diagonal block of the inertia (the blocks are
+    independent, so translation-rotation coupling of M cannot be represented).
+
+    Args:
+        config: the search structure.
+        inertia: `(D, D)` SPD (task-space) inertia at the start.
+        base_stiffness: `(D, D)` SPD mean of S0 (block-diagonal when `config.block_diagonal`),
+            e.g. diag(200, 200, 200, 4, 4, 4) for the peg.
+        initial_position: `(D,)` start state s relative to the goal, not all zero.
+        dof: initial dof of every Wishart, > d - 1 (the paper: 30).
+        sharpness_dof: initial dof of every l_k, > 0 (the authors: 20).
+        sharpness: mean of every l_k, > 0.
+
+    Returns:
+        The initial `SearchState` (count 0).
+    """
+    inertia = _spd("inertia", inertia, config.dim, allow_scalar=False)
+    base_stiffness = _spd("base_stiffness", base_stiffness, config.dim, allow_scalar=False)
+    _check_block_diagonal(config, "base_stiffness", base_stiffness)
+    position = np.asarray(initial_position, np.float64)
+    _require(position.shape == (config.dim,), "initial_position (shape)", position.shape,
+             f"({config.dim},) (D = {config.dim})")
+    _require(np.all(np.isfinite(position)) and np.any(position != 0), "initial_position",
+             position.tolist(), "finite, and not the goal (all zeros)")
+    _check_dof("dof", dof, config.block_dim)
+    _check_dof("sharpness_dof", sharpness_dof, 1)
+    _check_positive("sharpness", sharpness)
+
+    def critical(stiffness: np.ndarray) -> np.ndarray:
+        blocks = (_split_blocks(matrix, config.num_blocks) for matrix in (inertia, stiffness))
+        return scipy.linalg.block_diag(*critical_damping(*blocks))
+
+    displaced = position != 0
+    variances = np.sum(displaced) * position**2
+    variances[~displaced] = np.min(variances[displaced])
+    return _make_state(
+        config,
+        base_stiffness=base_stiffness,
+        base_damping=critical(base_stiffness),
+        stiffness=base_stiffness / 4.0,
+        damping=critical(base_stiffness / 4.0),
+        dof=dof,
+        sharpness=sharpness,
+        sharpness_dof=sharpness_dof,
+        attractor_variances=variances,
+    )
+
+
+def mean_params(state: SearchState) -> IMogicParams:
+    """The mean of the sampling distribution as one parameter set (stable: every mean is SPD).
+
+    Args:
+        state: a `SearchState`, possibly with leading batch axes.
+
+    Returns:
+        `IMogicParams` with the same leading axes.
+    """
+    config = state.config
+    attractors = state.attractor_mean
+    return IMogicParams(
+        attractors=attractors.reshape(*attractors.shape[:-1], config.num_components, config.dim),
+        **{name: _as_params(name, getattr(state, name).mean) for name in FACTORS},
+    )
+
+
+def ask(
+    key: jax.Array, state: SearchState, params: SearchParams
+) -> tuple[IMogicParams, SearchState]:
+    """Samples a population from q(theta | Phi), eq. (8) (Alg. 1 line 4).
+
+    Args:
+        key: a PRNG key; one subkey for the attractors, one for the positive-definite factors.
+        state: the distribution.
+        params: unused (the distribution alone defines the samples); kept for the evosax
+            signature.
+
+    Returns:
+        `IMogicParams` with a leading `(N_s,)` axis: base_stiffness, base_damping
+        `(N_s, D, D)`, stiffness, damping `(N_s, K, D, D)`, attractors `(N_s, K, D)`, sharpness
+        `(N_s, K)`; every member passes `policy.is_stable`. The state, unchanged.
+    """
+    del params
+    config = state.config
+    num = config.num_samples
+    key_attractors, key_factors = jax.random.split(key)
+    attractors = jax.random.multivariate_normal(
+        key_attractors, state.attractor_mean, state.attractor_cov, (num,), method="svd"
+    )
+    samples = _sample_factors(key_factors, {name: getattr(state, name) for name in FACTORS}, num)
+    attractors = attractors.reshape(num, config.num_components, config.dim)
+    population = IMogicParams(
+        attractors=attractors,
+        **{name: _as_params(name, matrices) for name, matrices in samples.items()},
+    )
+    return population, state
+
+
+def _sample_factors(
+    key: jax.Array, factors: dict[str, WishartFactor], num: int
+) -> dict[str, jax.Array]:
+    """`num` samples (num, *batch, d, d) of every factor, in one Wishart draw per block size d.
+
+    One draw (one rejection loop) per size rather than per factor: same distribution, a
+    fraction of the compile time.
+    """
+    sizes = sorted({factor.mean.shape[-1] for factor in factors.values()})
+    keys = dict(zip(sizes, jax.random.split(key, len(sizes)), strict=True))
+    samples = {}
+    for size in sizes:
+        group = {name: factor for name, factor in factors.items() if factor.mean.shape[-1] == size}
+        means = jnp.concatenate([factor.mean.reshape(-1, size, size) for factor in group.values()])
+        dofs = jnp.concatenate([factor.dof.reshape(-1) for factor in group.values()])
+        drawn = wishart_sample(keys[size], means, dofs, (num,))  # (num, sum of batches, d, d)
+        ends = np.cumsum([factor.dof.size for factor in group.values()])
+        for (name, factor), part in zip(group.items(), jnp.split(drawn, ends[:-1], axis=1),
+                                        strict=True):
+            samples[name] = part.reshape(num, *factor.dof.shape, size, size)
+    return samples
+
+
+def _weighted_mean(weights: jax.Array, values: jax.Array) -> jax.Array:
+    """sum_m w_m values_m over the leading axis; a zero weight excludes a value, even NaN."""
+    weights = weights.reshape(weights.shape + (1,) * (values.ndim - 1))
+    return jnp.sum(jnp.where(weights > 0, weights * values, 0.0), axis=0)
+
+
+def _mean_or_zero(values: jax.Array) -> jax.Array:
+    return jnp.sum(values) / max(values.size, 1)
+
+
+def tell(
+    population: IMogicParams, returns: jax.Array, state: SearchState, params: SearchParams
+) -> tuple[SearchState, dict]:
+    """Updates the distribution from the population's returns (Alg. 1 lines 5-9).
+
+    - Elites: the `N_e` highest finite returns. Non-finite returns (diverged rollouts) rank last
+      and never reach the distribution: not as elites (with fewer than `N_e` finite returns,
+      only the finite ones are elites), not in `R_b`.
+    - Every Wishart/Gamma factor by eq. (7): mean <- elite mean;
+      dof <- min(max_dof, dof exp(gamma beta A)) with A = max(0, R_e - R_b) / |R_b| (the max
+      only guards rounding; A = 0 when R_b = 0). For the sharpness the authors scale the rate
+      so that all factors shrink at the same rate: beta_l = beta gamma_S / gamma_l, with
+      gamma_S that of the base stiffness.
+    - Attractors: maximum-likelihood mean and covariance of the elites (normalised by the
+      number of elites), plus `attractor_variance_floor * I`.
+    - With no finite return the distribution is returned unchanged; `count` still advances
+      (it counts iterations) and `metrics["update_skipped"]` is True.
+
+    Args:
+        population: the `IMogicParams` from `ask`, leading axis `(N_s,)`.
+        returns: `(N_s,)` returns (higher is better; typically negative costs).
+        state: the distribution that sampled `population`.
+        params: the hyperparameters.
+
+    Returns:
+        The new state and a dict of scalars: `return_mean` (R_b) and `return_elite` (R_e), NaN
+        when skipped; `dof` (factor -> mean dof over components and blocks) and `entropy`
+        (factor -> entropy summed over components and blocks) of the new state, without the
+        per-component factors when K = 0; `attractor_std` (mean of sqrt(diag(cov))) and
+        `sharpness_std` (mean Gamma std over k), 0 when K = 0; `num_finite`;
+        `update_skipped`; `stability_violations`, the members of `population` failing
+        `policy.is_stable` (always 0 for populations from `ask`).
+    """
+    config = state.config
+    attractor_size = config.num_components * config.dim
+    finite = jnp.isfinite(returns)
+    num_finite = jnp.sum(finite)
+    _, elite = jax.lax.top_k(jnp.where(finite, returns, -jnp.inf), config.num_elites)
+    weights = finite[elite] / jnp.maximum(jnp.sum(finite[elite]), 1)  # (N_e,)
+    return_base = jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.maximum(num_finite, 1)
+    return_elite = _weighted_mean(weights, returns[elite])
+    advantage = jnp.where(
+        return_base != 0,
+        jnp.maximum(return_elite - return_base, 0.0) / jnp.abs(return_base),
+        0.0,
+    )
+    betas = dict.fromkeys(FACTORS, params.beta)
+    betas["sharpness"] = params.beta * state.base_stiffness.gamma / state.sharpness.gamma
+    factors = {
+        name: _update_factor(
+            getattr(state, name),
+            _as_matrices(name, getattr(population, name)[elite], config.num_blocks),
+            weights,
+            betas[name] * advantage,
+            params.max_dof,
+        )
+        for name in FACTORS
+    }
+    attractors = population.attractors[elite].reshape(config.num_elites, attractor_size)
+    attractor_mean = _weighted_mean(weights, attractors)
+    deviations = attractors - attractor_mean
+    covariance = _weighted_mean(weights, deviations[:, :, None] * deviations[:, None, :])
+    updated = state._replace(
+        attractor_mean=attractor_mean,
+        attractor_cov=covariance
+        + params.attractor_variance_floor * jnp.eye(attractor_size, dtype=covariance.dtype),
+        **factors,
+    )
+    skipped = num_finite == 0
+    new_state = jax.tree.map(lambda old, new: jnp.where(skipped, old, new), state, updated)
+    new_state = new_state._replace(count=state.count + 1)
+    metrics = {
+        "return_mean": jnp.where(skipped, jnp.nan, return_base),
+        "return_elite": jnp.where(skipped, jnp.nan, return_elite),
+        "num_finite": num_finite,
+        "update_skipped": skipped,
+        "stability_violations": config.num_samples - jnp.sum(jax.vmap(is_stable)(population)),
+        **_distribution_metrics(new_state),
+    }
+    return new_state, metrics
+
+
+def _update_factor(
+    factor: WishartFactor,
+    elites: jax.Array,
+    weights: jax.Array,
+    rate: jax.Array,
+    max_dof: jax.Array,
+) -> WishartFactor:
+    """Eq. (7) for one factor; `elites` (N_e, *batch, d, d), `rate` = beta (R_e - R_b) / |R_b|."""
+    return factor._replace(
+        mean=_weighted_mean(weights, elites),  # eq. (7a)
+        dof=jnp.minimum(max_dof, factor.dof * jnp.exp(factor.gamma * rate)),  # eq. (7b)
+    )
+
+
+def _distribution_metrics(state: SearchState) -> dict:
+    present = [(name, getattr(state, name)) for name in FACTORS if getattr(state, name).dof.size]
+    sharpness = state.sharpness
+    gamma_std = sharpness.mean[..., 0, 0] * jnp.sqrt(2.0 / sharpness.dof)  # 2 W sqrt(nu / 2)
+    return {
+        "dof": {name: jnp.mean(factor.dof) for name, factor in present},
+        "entropy": {name: jnp.sum(wishart_entropy(factor.mean, factor.dof))
+                    for name, factor in present},
+        "attractor_std": _mean_or_zero(jnp.sqrt(jnp.diagonal(state.attractor_cov))),
+        "sharpness_std": _mean_or_zero(gamma_std),
+    }
