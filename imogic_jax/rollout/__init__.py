@@ -1,0 +1,27 @@
+"""Batched rollouts of i-MOGIC policies on a task, with MJX or MuJoCo's C engine.
+
+    fn = make_rollout(task, backend="auto", num_rollouts=B)   # build (and compile) once
+    rollouts = fn(params, initial_qpos)                       # (B, ...) leaves -> Rollouts
+
+`rollout(task, params, initial_qpos)` runs a population (P) from several starts (E) as one
+flat batch of P * E, population-major. Both engines share the per-step computation
+(`step.control_step`) and the summary (`summary.summarize`).
+"""
+
+from imogic_jax.rollout.engines import BACKENDS, RolloutFn, make_rollout, resolve_backend, rollout
+from imogic_jax.rollout.step import StepRecord, control_step
+from imogic_jax.rollout.summary import Rollouts, StabilityReport, stability_report, summarize
+
+__all__ = [
+    "BACKENDS",
+    "RolloutFn",
+    "Rollouts",
+    "StabilityReport",
+    "StepRecord",
+    "control_step",
+    "make_rollout",
+    "resolve_backend",
+    "rollout",
+    "stability_report",
+    "summarize",
+]

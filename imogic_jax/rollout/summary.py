@@ -1,0 +1,95 @@
+"""`Rollouts`, the per-rollout summary that both engines return, and the stability report."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from imogic_jax.rollout.step import StepRecord
+
+
+class Rollouts(NamedTuple):
+    """Results of B rollouts of T control steps.
+
+    A rollout is diverged when its state, controls or V became non-finite or exceeded MuJoCo's
+    mjMAXVAL, or when MuJoCo's C engine reported it unstable (native engine). A diverged
+    rollout gets the worst summaries (`total_return` and each `reward_terms` sum -inf,
+    `success` False, `final_error`, `energy_*_max` and `force_max` +inf) and NaN in `s`, `sd`,
+    `qpos` and `lyapunov` from the first unhealthy state on; the other rollouts are unaffected.
+    """
+
+    total_return: jax.Array  # (B,)       sum over the T control steps of the reward
+    success: jax.Array  # (B,)            bool, task.success after the last control step
+    final_error: jax.Array  # (B,)        task.position_error after the last control step
+    reward_terms: dict[str, jax.Array]  # name -> (B,), each term summed over the T steps
+    qpos: jax.Array  # (B, T', nq)        joint positions at t = 0, d, 2d, ... <= T, where
+    s: jax.Array  # (B, T', D)            d = decimation and T' = ceil((T + 1) / d)
+    sd: jax.Array  # (B, T', D)
+    lyapunov: jax.Array  # (B, T + 1)     V at every control step and after the last one
+    energy_increase_max: jax.Array  # (B,)  max_t (V_t - V_0), >= 0
+    energy_step_max: jax.Array  # (B,)    max_t (V_{t+1} - V_t)
+    force_max: jax.Array  # (B,)          max_t |u_t| over the T applied wrenches
+    diverged: jax.Array  # (B,)           bool
+
+
+def summarize(records: StepRecord, *, decimation: int) -> Rollouts:
+    """Builds `Rollouts` from the records of states t = 0..T, leaves (B, T + 1, ...)."""
+    alive = jnp.cumprod(records.healthy, axis=1).astype(bool)  # (B, T + 1)
+    diverged = ~alive[:, -1]
+
+    def worst(values: jax.Array, value: float) -> jax.Array:
+        return jnp.where(diverged, value, values)
+
+    # The record at t holds the reward of control step t - 1; t = 0 has none (see step.py).
+    reward_terms = {name: term[:, 1:].sum(axis=1) for name, term in records.reward_terms.items()}
+    total_return = sum(reward_terms.values(), jnp.zeros(diverged.shape))
+    lyapunov = jnp.where(alive, records.lyapunov, jnp.nan)
+    trajectory_mask = alive[:, ::decimation, None]
+
+    def trajectory(values: jax.Array) -> jax.Array:
+        return jnp.where(trajectory_mask, values[:, ::decimation], jnp.nan)
+
+    return Rollouts(
+        total_return=worst(total_return, -jnp.inf),
+        success=records.success[:, -1] & ~diverged,
+        final_error=worst(records.position_error[:, -1], jnp.inf),
+        reward_terms={name: worst(term, -jnp.inf) for name, term in reward_terms.items()},
+        qpos=trajectory(records.qpos),
+        s=trajectory(records.s),
+        sd=trajectory(records.sd),
+        lyapunov=lyapunov,
+        energy_increase_max=worst(jnp.max(lyapunov - lyapunov[:, :1], axis=1), jnp.inf),
+        energy_step_max=worst(jnp.max(jnp.diff(lyapunov, axis=1), axis=1), jnp.inf),
+        force_max=worst(jnp.max(records.force[:, :-1], axis=1), jnp.inf),
+        diverged=diverged,
+    )
+
+
+class StabilityReport(NamedTuple):
+    """All-the-time stability of a batch of rollouts (host scalars)."""
+
+    num_rollouts: int
+    num_energy_increase: int  # non-diverged rollouts with max_t (V_t - V_0) > tolerance
+    largest_step_increase: float  # max over non-diverged rollouts of max_t (V_{t+1} - V_t)
+    num_diverged: int
+
+
+def stability_report(rollouts: Rollouts, *, tolerance: float) -> StabilityReport:
+    """Counts the rollouts in which V rose above its initial value by more than `tolerance`.
+
+    With a stable policy in a passive environment V never exceeds V_0 (section 1 of
+    REFERENCE.md); integration and contact-solver error make it rise slightly, which
+    `tolerance` (same unit as V, J for the block) absorbs. Diverged rollouts are counted
+    apart and left out of the other two figures; -inf when every rollout diverged.
+    """
+    diverged = np.asarray(rollouts.diverged)
+    kept = ~diverged
+    increase = np.asarray(rollouts.energy_increase_max)[kept]
+    step = np.asarray(rollouts.energy_step_max)[kept]
+    return StabilityReport(
+        num_rollouts=int(diverged.size),
+        num_energy_increase=int(np.sum(increase > tolerance)),
+        largest_step_increase=float(np.max(step)) if step.size else -np.inf,
+        num_diverged=int(np.sum(diverged)),
+    )

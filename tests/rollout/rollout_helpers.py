@@ -1,0 +1,64 @@
+"""Tolerances and parameter sets shared by the rollout tests: stable spring-dampers,
+optionally with mixture components, built in NumPy so that both engines get identical inputs."""
+
+import numpy as np
+
+from imogic_jax.policy import IMogicParams
+
+# MJX runs its physics in float32, the native engine in float64 (the policy runs in float32 in
+# both). Over 1 s of free motion the trajectories were found to differ by at most 3e-7 m in s,
+# 2e-6 m/s in sd and 2e-6 J in V (point mass; the block: 2e-7, 1e-7, 8e-7); the bounds below
+# leave a margin of about 30.
+S_ATOL, SD_ATOL, V_ATOL = 1e-5, 1e-4, 1e-4
+# V along free motion of a stable policy: the largest one-step increase found was below 0 (the
+# joint damping and the policy dissipate); float32 rounding of V (~10 J) allows ~1e-6 J.
+V_STEP_TOLERANCE = 1e-5
+
+
+def spring_dampers(
+    stiffness: np.ndarray,
+    mass: float,
+    *,
+    damping_ratio: float = 1.0,
+    num_components: int = 0,
+    rng: np.random.Generator | None = None,
+) -> IMogicParams:
+    """Diagonal spring-dampers S0 = diag(stiffness[b]), D0 critically damped (times
+    `damping_ratio`) for `mass`; `num_components` random SPD mixture components when `rng`.
+
+    stiffness: (B, D). Returns IMogicParams with leading axis B.
+    """
+    stiffness = np.asarray(stiffness, np.float64)
+    num, dim = stiffness.shape
+    base_stiffness = np.einsum("bi,ij->bij", stiffness, np.eye(dim))
+    base_damping = damping_ratio * 2.0 * np.sqrt(mass * base_stiffness)
+    shape = (num, num_components, dim, dim)
+    if num_components and rng is not None:
+        factors = rng.normal(size=shape) * np.sqrt(stiffness.mean(axis=1))[:, None, None, None]
+        component_stiffness = 0.1 * factors @ np.swapaxes(factors, -1, -2) / dim
+        component_damping = 2.0 * np.sqrt(mass) * np.tile(np.eye(dim), (num, num_components, 1, 1))
+        attractors = rng.normal(scale=0.05, size=(num, num_components, dim))
+        sharpness = rng.uniform(0.5, 2.0, size=(num, num_components))
+    else:
+        component_stiffness = np.zeros(shape)
+        component_damping = np.zeros(shape)
+        attractors = np.zeros((num, num_components, dim))
+        sharpness = np.ones((num, num_components))
+    return IMogicParams(
+        base_stiffness=base_stiffness,
+        base_damping=base_damping,
+        stiffness=component_stiffness,
+        damping=component_damping,
+        attractors=attractors,
+        sharpness=sharpness,
+    )
+
+
+def replace_rows(params: IMogicParams, rows, replacement: IMogicParams) -> IMogicParams:
+    """`params` with the given rows taken from `replacement` (same shapes)."""
+    def put(leaf, new):
+        leaf = np.array(leaf)
+        leaf[rows] = np.asarray(new)[rows]
+        return leaf
+
+    return IMogicParams(*(put(a, b) for a, b in zip(params, replacement, strict=True)))

@@ -1,0 +1,177 @@
+"""MJX and native engines on the point-mass tasks: agreement, stability record, divergence,
+compilation, and the population-major convenience wrapper."""
+
+import contextlib
+import logging
+
+import jax
+import numpy as np
+import pytest
+from conftest import CONTACT_BATCH, FREE_BATCH
+from rollout_helpers import (
+    S_ATOL,
+    SD_ATOL,
+    V_ATOL,
+    V_STEP_TOLERANCE,
+    replace_rows,
+    spring_dampers,
+)
+
+from imogic_jax.rollout import make_rollout, rollout, stability_report
+
+BACKENDS = ("native", "mjx")
+
+# Success of contact-rich rollouts: 16 of 16 agreed; outcomes near the 1 cm threshold may
+# legitimately flip between float32 and float64 physics, so 14 of 16 are required.
+MIN_AGREEMENT = 14 / 16
+
+
+def run(task, backend, params, initial_qpos, **options):
+    fn = make_rollout(task, backend=backend, num_rollouts=len(initial_qpos), **options)
+    return jax.block_until_ready(fn(params, initial_qpos))
+
+
+@pytest.fixture(scope="module")
+def free_results(free_task, free_inputs):
+    return {backend: run(free_task, backend, *free_inputs) for backend in BACKENDS}
+
+
+@pytest.fixture(scope="module")
+def contact_results(contact_task, contact_inputs):
+    return {backend: run(contact_task, backend, *contact_inputs) for backend in BACKENDS}
+
+
+def test_rollouts_shapes_and_dtypes(free_results, free_task, free_inputs):
+    horizon = free_task.timing.horizon
+    for result in free_results.values():
+        assert result.s.shape == result.sd.shape == (FREE_BATCH, horizon + 1, 2)
+        assert result.qpos.shape == (FREE_BATCH, horizon + 1, free_task.model.nq)
+        np.testing.assert_allclose(result.qpos[:, 0], free_inputs[1], rtol=1e-6)
+        assert result.lyapunov.shape == (FREE_BATCH, horizon + 1)
+        for field in ("total_return", "final_error", "energy_increase_max", "force_max"):
+            assert getattr(result, field).shape == (FREE_BATCH,)
+            assert getattr(result, field).dtype == np.float32
+        assert result.success.dtype == result.diverged.dtype == bool
+        assert set(result.reward_terms) == {"distance", "force"}
+        np.testing.assert_allclose(
+            sum(result.reward_terms.values()), result.total_return, rtol=1e-6
+        )
+        assert not np.any(result.diverged)
+
+
+def test_engines_agree_in_free_motion(free_results):
+    native, mjx = free_results["native"], free_results["mjx"]
+    s_error = np.max(np.abs(native.s - mjx.s))
+    sd_error = np.max(np.abs(native.sd - mjx.sd))
+    v_error = np.max(np.abs(native.lyapunov - mjx.lyapunov))
+    print(f"free motion, MJX vs native: |ds| {s_error:.1e} m, |dsd| {sd_error:.1e} m/s, "
+          f"|dV| {v_error:.1e} J")
+    assert s_error < S_ATOL and sd_error < SD_ATOL and v_error < V_ATOL
+    np.testing.assert_allclose(native.total_return, mjx.total_return, rtol=1e-4)
+    np.testing.assert_array_equal(native.success, mjx.success)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_lyapunov_non_increasing_in_free_motion(free_results, backend):
+    result = free_results[backend]
+    report = stability_report(result, tolerance=V_STEP_TOLERANCE)
+    assert report.num_energy_increase == 0 and report.num_diverged == 0
+    assert report.largest_step_increase <= V_STEP_TOLERANCE
+    np.testing.assert_allclose(result.lyapunov[:, 0], result.lyapunov.max(axis=1))
+    # The policies settle: V falls to a small fraction of its start within 1 s.
+    assert np.all(result.lyapunov[:, -1] < 0.2 * result.lyapunov[:, 0])
+
+
+def test_engines_agree_on_contact_outcomes(contact_results):
+    native, mjx = contact_results["native"], contact_results["mjx"]
+    agreement = np.mean(native.success == mjx.success)
+    print(f"contact-rich point mass: success agreement {agreement:.3f} over {CONTACT_BATCH} "
+          f"rollouts ({int(np.sum(native.success))} native successes)")
+    assert agreement >= MIN_AGREEMENT
+    # The set is contact-rich and mixed: some policies jam on the face beside the entrance.
+    assert 0 < np.sum(native.success) < CONTACT_BATCH
+    assert np.any(np.abs(native.final_error - 0.18) < 0.04)
+    assert not np.any(native.diverged | mjx.diverged)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_diverged_rollout_is_flagged_and_isolated(contact_task, contact_inputs, contact_results,
+                                                  backend):
+    params, initial_qpos = contact_inputs
+    # Rollout 3: stiffness 1e12 N/m; rollout 9: a NaN damping entry.
+    bad = replace_rows(params, [3], spring_dampers(np.full((CONTACT_BATCH, 2), 1e12), mass=1.0))
+    bad.base_damping[9, 0, 0] = np.nan
+    result = run(contact_task, backend, bad, initial_qpos)
+    reference = contact_results[backend]
+    flagged = np.zeros(CONTACT_BATCH, bool)
+    flagged[[3, 9]] = True
+    np.testing.assert_array_equal(result.diverged, flagged)
+    assert np.all(result.total_return[flagged] == -np.inf)
+    assert not np.any(result.success[flagged])
+    assert np.all(np.isnan(result.s[flagged, -1]))
+    for name, field in result._asdict().items():
+        expected = getattr(reference, name)
+        if isinstance(field, dict):
+            for term in field:
+                np.testing.assert_array_equal(field[term][~flagged], expected[term][~flagged])
+        else:
+            np.testing.assert_array_equal(field[~flagged], expected[~flagged], err_msg=name)
+    assert stability_report(result, tolerance=1e-3).num_diverged == 2
+
+
+@contextlib.contextmanager
+def compilations():
+    """Collects the messages of JAX's compilation log inside the block."""
+    messages = []
+    handler = logging.Handler()
+    handler.emit = lambda record: messages.append(record.getMessage())
+    logger = logging.getLogger("jax")
+    logger.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            yield messages
+    finally:
+        logger.removeHandler(handler)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_second_call_does_not_compile(contact_task, contact_inputs, contact_results, backend):
+    params, initial_qpos = contact_inputs
+    shifted = initial_qpos + np.array([0.0, 0.01])
+    fn = make_rollout(contact_task, backend=backend, num_rollouts=CONTACT_BATCH)
+    assert make_rollout(contact_task, backend=backend, num_rollouts=CONTACT_BATCH) is fn
+    with compilations() as messages:
+        jax.block_until_ready(fn(params, shifted))
+    assert not [m for m in messages if m.startswith("Compiling")], messages
+
+
+def test_population_major_flattening(free_task, free_inputs):
+    params, initial_qpos = free_inputs
+    population = jax.tree.map(lambda leaf: leaf[:2], params)
+    starts = initial_qpos[:4]
+    result = rollout(free_task, population, starts, backend="native", decimation=10)
+    assert result.total_return.shape == (8,)
+    assert result.s.shape == (8, 11, 2)  # t = 0, 10, ..., 100
+    flat_params = jax.tree.map(lambda leaf: np.repeat(leaf, 4, axis=0), population)
+    flat = run(free_task, "native", flat_params, np.tile(starts, (2, 1)))
+    np.testing.assert_array_equal(result.total_return, flat.total_return)
+    np.testing.assert_array_equal(result.s, flat.s[:, ::10])
+    np.testing.assert_array_equal(result.qpos, flat.qpos[:, ::10])
+    # index p * E + e: parameter set p from start e
+    single = run(free_task, "native", jax.tree.map(lambda leaf: leaf[1:2], population),
+                 starts[2:3])
+    np.testing.assert_allclose(result.total_return[1 * 4 + 2], single.total_return[0], rtol=1e-6)
+
+
+def test_native_engine_flags_a_simulation_that_mujoco_resets(contact_task, contact_inputs):
+    """MuJoCo's C engine resets a simulation whose velocity exceeds mjMAXVAL (warning
+    mjWARN_BADQVEL) instead of letting it go non-finite; the engine must catch that."""
+    params, initial_qpos = contact_inputs
+    engine = make_rollout(contact_task, backend="native", num_rollouts=CONTACT_BATCH).engine
+    engine(params, initial_qpos)
+    batch = engine._batch
+    batch.bind("qvel")[5] = 1e11
+    warnings = batch.warning[:, :, 1].copy()
+    alive = engine._advance(np.ones(CONTACT_BATCH, bool), warnings)
+    np.testing.assert_array_equal(alive, np.arange(CONTACT_BATCH) != 5)
+    np.testing.assert_array_equal(batch.bind("qvel")[5], 0.0)  # reset, not non-finite

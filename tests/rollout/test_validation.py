@@ -1,0 +1,102 @@
+"""Bad input is refused where it enters, with a message that says what would be right."""
+
+import jax
+import numpy as np
+import pytest
+from rollout_helpers import spring_dampers
+
+from imogic_jax.rollout import make_rollout, resolve_backend, rollout
+
+BATCH = 3
+
+
+@pytest.fixture(scope="module")
+def fn(contact_task):
+    return make_rollout(contact_task, backend="native", num_rollouts=BATCH, horizon=1)
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    params = spring_dampers(np.full((BATCH, 2), 100.0), mass=1.0, num_components=1,
+                            rng=np.random.default_rng(0))
+    return params, np.zeros((BATCH, 2))
+
+
+def test_valid_inputs_run(fn, inputs):
+    assert fn(*inputs).total_return.shape == (BATCH,)
+
+
+def test_unknown_backend(contact_task):
+    with pytest.raises(ValueError, match=r"unknown rollout backend 'warp'.*'auto', 'mjx', 'native'"):
+        make_rollout(contact_task, backend="warp", num_rollouts=BATCH)
+
+
+def test_auto_backend_follows_jax():
+    expected = "native" if jax.default_backend() == "cpu" else "mjx"
+    assert resolve_backend("auto") == expected
+
+
+@pytest.mark.parametrize("name", ["num_rollouts", "decimation", "horizon"])
+def test_sizes_must_be_positive_integers(contact_task, name):
+    options = {"num_rollouts": BATCH, name: 0}
+    with pytest.raises(ValueError, match=f"{name} must be a positive integer"):
+        make_rollout(contact_task, backend="native", **options)
+
+
+def test_wrong_dimension(fn, inputs):
+    params, qpos = inputs
+    three_d = spring_dampers(np.full((BATCH, 3), 100.0), mass=1.0, num_components=1,
+                             rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"base_stiffness has shape \(3, 3, 3\), expected "
+                                         r"\(3, 2, 2\).*D = task.dim = 2"):
+        fn(three_d, qpos)
+
+
+def test_components_must_agree(fn, inputs):
+    params, qpos = inputs
+    with pytest.raises(ValueError, match=r"attractors has shape \(3, 2, 2\), expected "
+                                         r"\(3, 1, 2\).*K = 1 from params.sharpness"):
+        fn(params._replace(attractors=np.zeros((BATCH, 2, 2))), qpos)
+
+
+def test_leading_axis_must_be_num_rollouts(fn, inputs):
+    params, qpos = inputs
+    fewer = jax.tree.map(lambda leaf: leaf[:2], params)
+    with pytest.raises(ValueError, match=r"leading axes \(num_rollouts\) = \(3,\)"):
+        fn(fewer, qpos)
+
+
+def test_any_number_of_components(contact_task, inputs):
+    _, qpos = inputs
+    plain = spring_dampers(np.full((BATCH, 2), 100.0), mass=1.0)  # K = 0
+    fn = make_rollout(contact_task, backend="native", num_rollouts=BATCH, horizon=1)
+    assert np.all(np.isfinite(fn(plain, qpos).total_return))
+
+
+def test_params_must_be_imogic_params(fn, inputs):
+    params, qpos = inputs
+    with pytest.raises(TypeError, match="IMogicParams"):
+        fn(tuple(params), qpos)
+
+
+def test_initial_qpos_shape(fn, inputs):
+    params, _ = inputs
+    with pytest.raises(ValueError, match=r"initial_qpos has shape \(3, 3\); expected "
+                                         r"\(num_rollouts, nq\) = \(3, 2\)"):
+        fn(params, np.zeros((BATCH, 3)))
+
+
+def test_initial_qpos_rejected_by_task(fn, inputs):
+    params, _ = inputs
+    inside_the_channel = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.1]])
+    with pytest.raises(ValueError, match="rejected by task 'point_mass': starts must lie left"):
+        fn(params, inside_the_channel)
+
+
+def test_population_wrapper_checks(contact_task, inputs):
+    params, qpos = inputs
+    with pytest.raises(ValueError, match=r"expected \(E, nq\)"):
+        rollout(contact_task, params, qpos[0], backend="native", horizon=1)
+    with pytest.raises(ValueError, match=r"expected \(P, K\)"):
+        rollout(contact_task, jax.tree.map(lambda leaf: leaf[0], params), qpos,
+                backend="native", horizon=1)
