@@ -1,0 +1,35 @@
+# imogic_jax training: `python -m experiments.train [key=value ...]`.
+# The task group sets the paper's per-task defaults of the top-level keys (K, beta, init, ...);
+# anything given on the command line wins.
+defaults:
+  - _self_
+  - task: block_task1
+  - algo: imogic
+  - backend: auto
+
+K: 1                    # number of spring-damper components of i-MOGIC
+beta: 1.0               # learning rate of eq. (8)
+num_samples: 15         # N_s, rollouts per iteration (paper: 15)
+num_elites: 3           # N_e (paper: 3)
+iterations: 50
+seed: 0
+num_seeds: 1            # independent searches in one compiled program (seeds seed .. seed+N-1)
+init: uninformative     # or informative (paper, section V-B)
+init_stiffness: 10.0    # mean base stiffness at initialisation (N/m, translation)
+init_damping: null      # null: critically damped for the task's inertia at the start
+init_rotation_stiffness: 4.0   # N m/rad, 6-D tasks
+checkpoints_to_keep: 3
+deploy: mean            # policy stored for deployment: distribution mean, or best_elite
+num_random_starts: 5    # final policy evaluated from this many random initial states
+video: true
+figures: true
+resume: false           # true: continue the run in hydra.run.dir; or the path of a run directory
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/${task.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${task.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_K${K}_beta${beta}_seed${seed}

@@ -1,0 +1,78 @@
+"""Train i-MOGIC policies with the stability-guaranteed search: `python -m experiments.train`.
+
+    python -m experiments.train                                  # block Task 1, the paper's settings
+    python -m experiments.train task=peg_in_hole num_seeds=5     # five searches in one program
+    python -m experiments.train --multirun K=1,2,4,8 beta=1,10 seed=0,1,2
+    python -m experiments.train hydra.run.dir=outputs/run1 resume=true
+
+Outputs go to Hydra's run directory: metrics.jsonl, summary.json, checkpoints/, figures/.
+"""
+
+import logging
+import os
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+def _configure_jax() -> None:
+    import jax
+
+    jax.config.update(
+        "jax_compilation_cache_dir",
+        os.environ.get("IMOGIC_JAX_CACHE", os.path.expanduser("~/.cache/imogic_jax/jax")),
+    )
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    for name in ("absl", "jax", "orbax", "jax._src"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def run_directory(config, hydra_output: Path) -> Path:
+    """`resume=<path>` continues that run in place; otherwise Hydra's output directory."""
+    if isinstance(config.resume, str):
+        path = Path(config.resume)
+        if not path.is_dir():
+            raise ValueError(f"config key 'resume' = {config.resume!r}: no such run directory")
+        return path
+    return hydra_output
+
+
+def _fail(error: Exception) -> None:
+    print(f"imogic_jax: error: {error}", file=sys.stderr, flush=True)
+    raise SystemExit(2)
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
+def main(cfg: DictConfig) -> None:
+    from imogic_jax.training.checkpoint import CheckpointError
+    from imogic_jax.training.config import TrainConfig
+
+    try:
+        config = TrainConfig.from_dict(OmegaConf.to_container(cfg, resolve=True))
+        run_dir = run_directory(config, Path(HydraConfig.get().runtime.output_dir))
+    except ValueError as error:
+        _fail(error)
+    _configure_jax()
+    from imogic_jax.training.trainer import train
+
+    print(f"imogic_jax: {config.task}, K={config.K}, beta={config.beta}, seeds {list(config.seeds)}, "
+          f"backend {config.backend}; writing to {run_dir}", flush=True)
+    try:
+        summary = train(config, run_dir, log=lambda line: print(line, flush=True))
+    except CheckpointError as error:
+        _fail(error)
+    if summary is not None:
+        final = summary["final_success_rate"]
+        print(f"done: final success rate {', '.join(f'seed {k}: {v:.2f}' for k, v in final.items())}; "
+              f"{summary['stability']['violations']} stability violations in "
+              f"{summary['stability']['sampled_parameter_sets']} sampled parameter sets; "
+              f"figures in {run_dir / 'figures'}", flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

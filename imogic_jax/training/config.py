@@ -1,0 +1,150 @@
+"""The training configuration as frozen dataclasses, validated where it enters.
+
+Hydra composes `conf/`; `experiments/train.py` turns the result into a plain dict and calls
+`TrainConfig.from_dict`, so the library never sees a `DictConfig`, and every bad value fails
+here, naming the key and what is allowed, before anything is compiled.
+"""
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from imogic_jax.tasks import TASK_NAMES
+
+INITS = ("informative", "uninformative")
+BACKENDS = ("auto", "native", "mjx")
+DEPLOY_CHOICES = ("mean", "best_elite")
+ALGOS = ("imogic",)
+
+
+def _require(condition: bool, key: str, value: Any, allowed: str) -> None:
+    if not condition:
+        raise ValueError(f"config key {key!r} = {value!r} is not allowed: {allowed}")
+
+
+@dataclasses.dataclass(frozen=True)
+class AlgoConfig:
+    """Settings of the stability-guaranteed search beyond K and beta."""
+
+    name: str = "imogic"
+    attractor_variance_floor: float = 1e-6  # m^2 (rad^2): floor of the attractors' covariance
+    max_dof: float = 1e7  # bound on every Wishart/Gamma dof (REFERENCE.md section 6: overflow)
+    informative_dof: float = 30.0  # paper, section V-B
+    sharpness_dof: float = 20.0  # the authors' value for l_k
+    sharpness: float = 1.0  # mean of l_k at initialisation
+    attractor_variance: float = 1.0  # uninformative init: covariance of the attractors, x I
+
+    def __post_init__(self):
+        _require(self.name in ALGOS, "algo.name", self.name, f"one of {ALGOS}")
+        for key in ("attractor_variance_floor", "max_dof", "sharpness", "attractor_variance"):
+            value = getattr(self, key)
+            _require(math.isfinite(value) and value > 0, f"algo.{key}", value, "a finite number > 0")
+        for key in ("informative_dof", "sharpness_dof"):
+            value = getattr(self, key)
+            _require(value < self.max_dof, f"algo.{key}", value, f"below algo.max_dof = {self.max_dof}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run (or `num_seeds` independent runs in one compiled program)."""
+
+    task: str
+    task_options: Mapping[str, Any]
+    K: int
+    beta: float
+    num_samples: int = 15
+    num_elites: int = 3
+    iterations: int = 50
+    seed: int = 0
+    num_seeds: int = 1
+    init: str = "uninformative"
+    init_stiffness: float = 10.0  # N/m: mean base (translational) stiffness at initialisation
+    init_damping: float | None = None  # N s/m; None: critically damped for the task's inertia
+    init_rotation_stiffness: float = 4.0  # N m/rad, 6-D tasks only (the authors' value)
+    backend: str = "auto"
+    algo: AlgoConfig = AlgoConfig()
+    checkpoints_to_keep: int = 3
+    deploy: str = "mean"
+    num_random_starts: int = 5
+    video: bool = True
+    figures: bool = True
+    resume: bool | str = False
+
+    def __post_init__(self):
+        _require(self.task in TASK_NAMES, "task", self.task, f"one of {', '.join(TASK_NAMES)}")
+        _require(_is_int(self.K) and self.K >= 0, "K", self.K, "an integer >= 0 (0: a plain spring-damper)")
+        _require(_is_positive(self.beta), "beta", self.beta, "a finite number > 0")
+        _require(_is_int(self.num_samples) and self.num_samples >= 2, "num_samples", self.num_samples,
+                 "an integer >= 2")
+        _require(_is_int(self.num_elites) and 1 <= self.num_elites < self.num_samples, "num_elites",
+                 self.num_elites, f"an integer in [1, num_samples - 1 = {self.num_samples - 1}]")
+        _require(_is_int(self.iterations) and self.iterations >= 1, "iterations", self.iterations,
+                 "an integer >= 1")
+        _require(_is_int(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
+        _require(_is_int(self.num_seeds) and self.num_seeds >= 1, "num_seeds", self.num_seeds,
+                 "an integer >= 1")
+        _require(self.init in INITS, "init", self.init, f"one of {INITS}")
+        _require(_is_positive(self.init_stiffness), "init_stiffness", self.init_stiffness, "a finite number > 0")
+        _require(self.init_damping is None or _is_positive(self.init_damping), "init_damping",
+                 self.init_damping, "null (critical damping) or a finite number > 0")
+        _require(_is_positive(self.init_rotation_stiffness), "init_rotation_stiffness",
+                 self.init_rotation_stiffness, "a finite number > 0")
+        _require(self.backend in BACKENDS, "backend", self.backend, f"one of {BACKENDS}")
+        _require(_is_int(self.checkpoints_to_keep) and self.checkpoints_to_keep >= 1,
+                 "checkpoints_to_keep", self.checkpoints_to_keep, "an integer >= 1")
+        _require(self.deploy in DEPLOY_CHOICES, "deploy", self.deploy, f"one of {DEPLOY_CHOICES}")
+        _require(_is_int(self.num_random_starts) and self.num_random_starts >= 0, "num_random_starts",
+                 self.num_random_starts, "an integer >= 0")
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        return tuple(range(self.seed, self.seed + self.num_seeds))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "TrainConfig":
+        """Builds the config from Hydra's composed (resolved, plain) dict.
+
+        `values["task"]` is the task group's dict: `name` plus constructor options; `algo` and
+        `backend` are their groups' dicts. Unknown keys are errors.
+        """
+        values = dict(values)
+        task = dict(values.pop("task"))
+        algo = dict(values.pop("algo", {}))
+        backend = values.pop("backend", "auto")
+        if isinstance(backend, Mapping):
+            backend = backend["name"]
+        _reject_unknown(values, {f.name for f in dataclasses.fields(cls)} - {"task", "task_options", "algo",
+                                                                              "backend"}, "")
+        _reject_unknown(algo, {f.name for f in dataclasses.fields(AlgoConfig)}, "algo.")
+        return cls(task=task.pop("name"), task_options=task, algo=AlgoConfig(**algo), backend=backend, **values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as JSON-ready nested dicts (the form stored with checkpoints)."""
+        values = dataclasses.asdict(self)
+        values["task_options"] = dict(self.task_options)
+        return values
+
+    @classmethod
+    def from_stored(cls, values: Mapping[str, Any]) -> "TrainConfig":
+        """Inverse of `to_dict`."""
+        values = dict(values)
+        algo = AlgoConfig(**values.pop("algo"))
+        return cls(algo=algo, **values)
+
+
+def _reject_unknown(values: Mapping[str, Any], known: set[str], prefix: str) -> None:
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown config key(s) {', '.join(prefix + key for key in unknown)}; "
+            f"the keys are {', '.join(prefix + key for key in sorted(known))}"
+        )
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_positive(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value > 0

@@ -1,0 +1,166 @@
+"""Training through the Hydra configuration: outputs and their schema, resume, multi-seed
+programs, multirun, and errors for bad input."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+from experiments.train import CONFIG_DIR
+from imogic_jax.training import checkpoint
+from imogic_jax.training.config import TrainConfig
+from imogic_jax.training.trainer import train
+
+REPO = Path(__file__).resolve().parents[2]
+RECORD_KEYS = {
+    "iteration", "seed", "rollouts", "return_mean", "return_elite", "success_rate", "dof", "entropy",
+    "attractor_std", "sharpness_std", "stability_violations", "energy_increase_max", "energy_rises",
+    "diverged", "update_skipped", "wall_s",
+}
+QUIET = ["video=false"]
+
+
+def make_config(*overrides: str) -> TrainConfig:
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        composed = compose("config", overrides=list(overrides))
+    from omegaconf import OmegaConf
+
+    return TrainConfig.from_dict(OmegaConf.to_container(composed, resolve=True))
+
+
+def quiet_train(config: TrainConfig, run_dir: Path):
+    return train(config, run_dir, log=lambda line: None)
+
+
+def latest_state(run_dir: Path):
+    manager = checkpoint.Checkpointer(run_dir, keep=3)
+    iteration = manager.latest_iteration()
+    state = manager.restore(iteration)
+    manager.close()
+    return iteration, state
+
+
+@pytest.mark.parametrize("task", ["block_task1", "block_task2", "block_task3", "peg_in_hole"])
+def test_three_iterations_write_every_output(task, tmp_path):
+    config = make_config(f"task={task}", "iterations=3", *QUIET)
+    summary = quiet_train(config, tmp_path)
+    lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    assert [record["iteration"] for record in records] == [1, 2, 3]
+    for record in records:
+        assert RECORD_KEYS <= set(record), RECORD_KEYS - set(record)
+        assert record["stability_violations"] == 0
+        assert {"base_stiffness", "base_damping"} <= set(record["dof"])
+        assert 0.0 <= record["success_rate"] <= 1.0
+    assert [record["rollouts"] for record in records] == [15, 30, 45]
+    stored = json.loads((tmp_path / "summary.json").read_text())
+    assert stored == json.loads(json.dumps(summary))
+    for key in ("config", "final_success_rate", "best_success_rate", "iterations_to_80", "stability",
+                "wall_s", "versions", "device"):
+        assert key in stored
+    assert stored["stability"]["violations"] == 0
+    assert stored["stability"]["sampled_parameter_sets"] == 45
+    params, meta = checkpoint.load_policy(tmp_path)
+    assert meta["task"] == task and meta["K"] == config.K
+    assert params.base_stiffness.shape == (meta["D"], meta["D"])
+    for figure in ("learning_curve", "dof_growth", "exploration_std", "lyapunov", "impedance", "random_starts"):
+        assert (tmp_path / "figures" / f"{figure}.png").stat().st_size > 0, figure
+    if task.startswith("block"):
+        assert (tmp_path / "figures" / "potential.png").exists()
+
+
+def test_resume_after_an_interruption_equals_an_uninterrupted_run(tmp_path):
+    uninterrupted, interrupted = tmp_path / "a", tmp_path / "b"
+    quiet_train(make_config("iterations=4", "figures=false", *QUIET), uninterrupted)
+    quiet_train(make_config("iterations=2", "figures=false", *QUIET), interrupted)
+    # A kill between the metrics write and the checkpoint leaves a record that resume drops.
+    with (interrupted / "metrics.jsonl").open("a") as file:
+        file.write(json.dumps({"iteration": 3, "seed": 0}) + "\n")
+    quiet_train(make_config("iterations=4", "figures=false", "resume=true", *QUIET), interrupted)
+    iteration_a, state_a = latest_state(uninterrupted)
+    iteration_b, state_b = latest_state(interrupted)
+    assert iteration_a == iteration_b == 4
+    for leaf_a, leaf_b in zip(jax.tree.leaves(state_a), jax.tree.leaves(state_b), strict=True):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+    records = [json.loads(line) for line in (interrupted / "metrics.jsonl").read_text().splitlines()]
+    assert [record["iteration"] for record in records] == [1, 2, 3, 4]
+
+
+def test_two_seeds_in_one_program_equal_two_single_seed_runs(tmp_path):
+    quiet_train(make_config("iterations=2", "num_seeds=2", "figures=false", *QUIET), tmp_path / "both")
+    quiet_train(make_config("iterations=2", "seed=0", "figures=false", *QUIET), tmp_path / "s0")
+    quiet_train(make_config("iterations=2", "seed=1", "figures=false", *QUIET), tmp_path / "s1")
+    _, both = latest_state(tmp_path / "both")
+    for index, name in enumerate(("s0", "s1")):
+        _, single = latest_state(tmp_path / name)
+        for leaf_both, leaf_single in zip(jax.tree.leaves(both), jax.tree.leaves(single), strict=True):
+            np.testing.assert_allclose(leaf_both[index], leaf_single[0], rtol=1e-5, atol=1e-6)
+    records = [json.loads(line) for line in (tmp_path / "both" / "metrics.jsonl").read_text().splitlines()]
+    assert sorted({record["seed"] for record in records}) == [0, 1]
+
+
+def test_resume_refuses_missing_foreign_and_corrupted_checkpoints(tmp_path):
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint"):
+        quiet_train(make_config("iterations=1", "resume=true", *QUIET), tmp_path / "empty")
+    run = tmp_path / "run"
+    quiet_train(make_config("iterations=1", "figures=false", *QUIET), run)
+    metrics_before = (run / "metrics.jsonl").read_text()
+    with pytest.raises(checkpoint.CheckpointError, match="K=2"):
+        quiet_train(make_config("iterations=2", "K=2", "resume=true", *QUIET), run)
+    with pytest.raises(checkpoint.CheckpointError, match="task"):
+        quiet_train(make_config("iterations=2", "task=block_task2", "K=1", "resume=true", *QUIET), run)
+    with pytest.raises(checkpoint.CheckpointError, match="already holds checkpoints"):
+        quiet_train(make_config("iterations=2", *QUIET), run)
+    for path in (run / "checkpoints" / "1" / "state").rglob("*"):
+        if path.is_file():
+            path.write_bytes(b"\0" * 16)
+    with pytest.raises(checkpoint.CheckpointError, match="corrupted"):
+        quiet_train(make_config("iterations=2", "resume=true", *QUIET), run)
+    assert (run / "metrics.jsonl").read_text() == metrics_before
+
+
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("K=-1", "'K' = -1"),
+        ("beta=0", "'beta' = 0"),
+        ("num_elites=20", "'num_elites' = 20"),
+        ("init=random", "'init' = 'random'"),
+        ("backend=gpu", "backend"),
+        ("task=block_task9", "block_task9"),
+        ("foo=1", "foo"),
+    ],
+)
+def test_bad_config_is_rejected_naming_the_key(override, message):
+    with pytest.raises(Exception, match=message):
+        make_config(override)
+
+
+def _cli(*arguments: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "experiments.train", *arguments],
+        cwd=cwd, capture_output=True, text=True, timeout=600,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+
+
+def test_cli_rejects_bad_values_before_compiling(tmp_path):
+    result = _cli("num_elites=20", "num_samples=15", cwd=tmp_path)
+    assert result.returncode != 0
+    assert "num_elites" in result.stderr and "[1, num_samples - 1 = 14]" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_cli_multirun_makes_one_directory_per_job(tmp_path):
+    result = _cli("--multirun", "K=1,2", "iterations=1", "figures=false", "video=false",
+                  f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    jobs = sorted(path for path in (tmp_path / "sweep").iterdir() if path.is_dir() and path.name[0].isdigit())
+    assert len(jobs) == 2
+    assert [json.loads((job / "summary.json").read_text())["config"]["K"] for job in jobs] == [1, 2]
