@@ -321,8 +321,9 @@ def test_bad_initial_qpos(tasks):
         task.validate_initial_qpos(np.array([0.40, -0.25]))
     with pytest.raises(ValueError, match=r"inside the back wall.*0\.40000 < x < 0\.60000"):
         task.validate_initial_qpos(np.array([[0.10, 0.20], [0.56, 0.0]]))
-    with pytest.raises(ValueError, match=r"\(2\.0000, 0\.0000\).*outside the workspace.*x <= 1\.20"):
+    with pytest.raises(ValueError, match=r"\(2\.0000, 0\.0000\) m is outside") as info:
         task.validate_initial_qpos(np.array([2.0, 0.0]))
+    assert "-0.20 <= x <= 1.20, -1.00 <= y <= 0.60" in str(info.value)
     with pytest.raises(ValueError, match="shape"):
         task.validate_initial_qpos(np.zeros(3))
     with pytest.raises(ValueError, match="not finite"):
@@ -338,7 +339,9 @@ def test_lyapunov_decreases_in_free_motion(tasks):
     minus the joint damping; holding the force for 10 ms could add energy, but does not here.
     The tolerance is float32 rounding of V."""
     task = tasks[2]
-    _, values, penetration = simulate(task, [around_lower_wall()], [TASK2_START])
+    params = around_lower_wall()
+    assert policy.is_stable(jax.tree.map(jnp.asarray, params))
+    _, values, penetration = simulate(task, [params], [TASK2_START])
     assert penetration[0] == 0.0, "the trajectory touched a wall"
     values = values[:, 0]
     assert values[-1] < 1e-6 * values[0]

@@ -18,15 +18,18 @@
   <compiler angle="radian"/>
 
   <!--
-    Physics for a 0.5 mm clearance, chosen by measurement (tests/tasks/test_block.py):
+    Physics for a 0.5 mm clearance, chosen by measurement (tests/tasks/test_block.py checks the
+    contact; the figures below come from one-off sweeps):
     - timestep 2 ms (5 physics steps per 10 ms control step): the coarsest step in MuJoCo's
       0.5-2 ms range for contact-rich work, since MJX on CPU pays for every step. Success of
       fixed policies does not change when it is halved (see contact time constant below).
     - implicitfast integrates the joint damping implicitly. Newton converges in at most four
-      iterations on this 2-DOF problem, each with up to 23 line-search evaluations in contact:
-      caps of 20 and 50 bound MJX's batched loops without cutting a solve short. With 10
-      line-search steps a block pressed into the slot side chattered and slid out, and 42 of
-      100 policies changed outcome when the timestep was halved.
+      iterations on this 2-DOF problem; a line search takes 2 evaluations as a rule and up to
+      23 under a sustained push (2 in 10^4 never meet the tolerance; raising the cap from 50
+      to 200 changed no outcome). Caps of 20 and 50 bound MJX's batched loops without cutting
+      solves short. With 10 line-search steps a block pressed into the slot side chattered and
+      slid out, and (at 4 ms contact) 42 of 100 policies changed outcome when the timestep
+      was halved.
     - elliptic friction cones: the exact Coulomb cone rather than its pyramid approximation.
   -->
   <option timestep="0.002" integrator="implicitfast" cone="elliptic" solver="Newton"
@@ -37,26 +40,30 @@
     <geom contype="0" conaffinity="0"/>
     <!--
       Contact of every pair:
-      - solref 4 ms, critically damped: the stiffest contact a 2 ms step can take (MuJoCo
-        needs solref[0] >= 2 timesteps). Outcomes still converge with the step: of 150 random
-        K = 1 i-MOGIC policies from Task 2's start, 10 changed success when the step was
-        halved and 5 from 1 ms to 0.5 ms, no fewer than with a twice softer 8 ms; MJX (float32)
-        and MuJoCo C agreed on all 120 tried. An impact at 1 m/s sinks 0.4-2 mm in for a few
-        ms and rebounds with 4-24% of its speed, depending on the phase of the step. Softness
-        forgives a little: a block that meets the wall face up to 1 mm misaligned at 0.5 m/s
-        (2 mm at 2 m/s) is pushed into the slot instead of jamming.
+      - solref 8 ms, critically damped: four physics steps per contact time constant, so an
+        impact is resolved. At 4 ms (two steps, MuJoCo's minimum) an impact's rebound varied
+        from 4% to 24% of its speed with the phase of the step; at 8 ms from 8% to 14%, near
+        its limit for small steps (12-13%). Outcomes converge with the step: of 150 random
+        K = 1 i-MOGIC policies from Task 2's start, 11 changed success when the step was
+        halved and 5 from 1 ms to 0.5 ms (4 ms: 10 and 5); MJX (float32) and MuJoCo C agreed
+        on all 120 tried. The price of the softness: a 1 m/s impact sinks 2-3 mm in for a few
+        ms, so a block that meets the wall face up to 1.5 mm misaligned at 0.5-1 m/s (3 mm at
+        2 m/s) is pushed into the slot instead of jamming (4 ms: 1 mm and 2 mm). The authors'
+        10 ms / RK4 settings forgive far more (REFERENCE.md section 6). In a NumPy version of
+        the method (10 seeds), Task 1 reached a success rate of 0.70 with 8 ms and 0.39 with
+        4 ms; Task 2 0.59 and 0.55.
       - solimp: impedance 0.95 rising to 0.995 within 0.1 mm of penetration. The default
         width (1 mm) is larger than Task 1's 0.25 mm clearance per side; 0.1 mm is not. The
         high final impedance keeps the resting penetration under the largest force the
-        policies apply (1100 N, a 2000 N/m spring at Task 3's start distance) at 0.05 mm.
-      - friction 0.5, condim 3: dry metal or hard plastic. It lets friction jam a block that
-        meets the wall face misaligned, as a real block would, instead of the 10 ms / RK4
-        settings of the authors' files, where mm-deep penetration lets misaligned blocks slip
-        in (REFERENCE.md section 6).
+        policies apply (1100 N, a 2000 N/m spring at Task 3's start distance) at 0.08 mm.
+      - friction 0.5, condim 3: dry metal or hard plastic. Friction jams a block that meets
+        the wall face misaligned by more than the contact forgives, as it would a real block:
+        a 100 N/m x 1000 N/m spring-damper from Task 1's start meets the upper wall 2.3 mm
+        off the slot axis and sticks there, at any timestep.
       - margin 0: a contact only where the block truly touches; a margin would act across the
         0.25 mm gap of Task 1 and jam an aligned block.
     -->
-    <pair condim="3" friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.004 1"
+    <pair condim="3" friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.008 1"
           solimp="0.95 0.995 0.0001 0.5 2" margin="0"/>
   </default>
 
