@@ -8,6 +8,8 @@
 Outputs go to Hydra's run directory: metrics.jsonl, summary.json, checkpoints/, figures/.
 """
 
+import contextlib
+import io
 import logging
 import os
 import sys
@@ -22,6 +24,9 @@ CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 def _configure_jax() -> None:
     import jax
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        import mujoco.mjx  # noqa: F401  (its import prints a notice about the optional warp backend)
 
     jax.config.update(
         "jax_compilation_cache_dir",

@@ -4,7 +4,7 @@ K: 2
 beta: 10.0
 init: informative
 init_stiffness: 200.0           # N/m, translation (paper: 200 I)
-init_rotation_stiffness: 4.0    # N m/rad (the authors: diag(200, 200, 200, 4, 4, 4))
+init_rotation_stiffness: 20.0   # N m/rad; the authors used 4 (RESULTS.md: with 4 no seed succeeds here)
 # Reward weights: the authors' (imogic_jax.tasks.peg.PegReward).
 task:
   name: peg_in_hole

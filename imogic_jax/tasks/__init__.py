@@ -18,7 +18,9 @@ def _with_reward(options: Mapping[str, Any], reward_class: type) -> dict[str, An
         known = {field.name for field in dataclasses.fields(reward_class)}
         unknown = sorted(set(weights) - known)
         if unknown:
-            raise ValueError(f"unknown reward weight(s) {', '.join(unknown)}; the weights are {', '.join(sorted(known))}")
+            raise ValueError(
+                f"unknown reward weight(s) {', '.join(unknown)}; the weights are {', '.join(sorted(known))}"
+            )
         options["reward"] = reward_class(**weights)
     return options
 

@@ -16,7 +16,7 @@ from imogic_jax.training import checkpoint, figures, video
 from imogic_jax.training.records import SUMMARY_FILE, device_description, read_metrics, versions
 
 if TYPE_CHECKING:
-    from imogic_jax.training.trainer import TrainState, Trainer
+    from imogic_jax.training.trainer import Trainer, TrainState
 
 logger = logging.getLogger(__name__)
 

@@ -53,4 +53,5 @@ def versions() -> dict[str, str]:
 
 def device_description() -> str:
     device = jax.devices()[0]
-    return f"{device.platform}: {device.device_kind} x{jax.device_count()} ({platform.processor() or platform.machine()})"
+    host = platform.processor() or platform.machine()
+    return f"{device.platform}: {device.device_kind} x{jax.device_count()} ({host})"

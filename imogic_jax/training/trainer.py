@@ -71,7 +71,7 @@ def initial_search_state(config: TrainConfig, task: Task, search_config: search.
             sharpness=config.algo.sharpness,
         )
     damping = (
-        search.critical_damping(inertia, stiffness)
+        search.structured_critical_damping(search_config, inertia, stiffness)
         if config.init_damping is None
         else config.init_damping * np.eye(dim)
     )
