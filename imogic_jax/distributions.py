@@ -36,13 +36,15 @@ symmetric part from float32 `eigvalsh` > 0); the tests assert that the computed 
 eigenvalue is at least `tau lambda_max / 2` (D >= 2) and `S >= tau mean` (D = 1).
 
 The floors are needed: exact Wishart samples at dof = D + 1 around a mean of condition number
-1e6 have condition numbers of 1e8 and more, which float32 cannot hold as positive definite
-(1-4 % of them, rounded to float32, fail `is_stable`). Their price is a bias: eigenvalues below
+1e6 have median condition numbers of 2e6-5e6 (D = 2-6) and a heavy tail beyond, which float32
+cannot hold as positive definite: 1.0 %, 3.2 % and 3.4 % of scipy's samples for D = 2, 3, 6,
+rounded to float32, fail `is_stable`. Their price is a bias: eigenvalues below
 `tau lambda_max`, which float32 cannot resolve reliably anyway, are lifted, and the samples'
 mean is `(1 - tau) mean + tau tr(mean) I`, a relative change of at most `(D - 1) tau`
 (1.9e-5 for D = 6, none for D = 1) and under 5 % of the sampling standard deviation
-`~ sqrt(2 / nu)` for every dof up to 1e7. The diagonal floor acts with probability about `tau`
-at dof >= D + 1. `wishart_log_prob` and `wishart_entropy` are those of the exact Wishart.
+`~ sqrt(2 / nu)` for every dof up to 1e7. The diagonal floor acts on a sample with probability
+at most about `(D + 1) tau / 2` (at dof = D + 1; far less above). `wishart_log_prob` and
+`wishart_entropy` are those of the exact Wishart.
 
 Log-density and entropy are written so that no term grows with `nu` (Stirling remainders and
 `log1p` forms replace differences of O(nu ln nu) terms), so they stay accurate in float32 up to

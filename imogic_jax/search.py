@@ -224,6 +224,16 @@ def critical_damping(inertia, stiffness) -> np.ndarray:
     return 2.0 * root @ _matrix_power(inverse_root @ stiffness @ inverse_root, 0.5) @ root
 
 
+def structured_critical_damping(config: SearchConfig, inertia, stiffness) -> np.ndarray:
+    """`critical_damping` in the structure the search samples: per diagonal block of the
+    inertia when `config.block_diagonal` (translation-rotation coupling of M is dropped), else
+    for the whole matrix. Returns a `(D, D)` float64 SPD damping."""
+    inertia = np.asarray(inertia, np.float64)
+    stiffness = np.asarray(stiffness, np.float64)
+    blocks = (_split_blocks(matrix, config.num_blocks) for matrix in (inertia, stiffness))
+    return scipy.linalg.block_diag(*critical_damping(*blocks))
+
+
 def _matrix_power(matrix: np.ndarray, power: float) -> np.ndarray:
     eigenvalues, vectors = np.linalg.eigh(0.5 * (matrix + np.swapaxes(matrix, -1, -2)))
     return (vectors * eigenvalues[..., None, :] ** power) @ np.swapaxes(vectors, -1, -2)
@@ -301,10 +311,10 @@ def _make_state(
         config=config,
     )
     # Built in NumPy, converted once: float64 -> float32.
-    return jax.tree.map(
-        lambda leaf: jnp.asarray(leaf, jnp.float32 if np.issubdtype(leaf.dtype, np.floating) else None),
-        state,
-    )
+    def to_jax(leaf):
+        return jnp.asarray(leaf, jnp.float32 if np.issubdtype(leaf.dtype, np.floating) else None)
+
+    return jax.tree.map(to_jax, state)
 
 
 def _check_positive(name: str, value) -> None:
@@ -408,8 +418,7 @@ def init_informative(
     _check_positive("sharpness", sharpness)
 
     def critical(stiffness: np.ndarray) -> np.ndarray:
-        blocks = (_split_blocks(matrix, config.num_blocks) for matrix in (inertia, stiffness))
-        return scipy.linalg.block_diag(*critical_damping(*blocks))
+        return structured_critical_damping(config, inertia, stiffness)
 
     displaced = position != 0
     variances = np.sum(displaced) * position**2

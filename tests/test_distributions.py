@@ -25,7 +25,8 @@ def random_spd(rng: np.random.Generator, dim: int, condition: float, size: int) 
     """`size` SPD matrices with eigenvalues log-spaced over `condition`, random orientation and
     overall scale in [1e-2, 1e2]."""
     rotations, _ = np.linalg.qr(rng.normal(size=(size, dim, dim)))
-    eigenvalues = np.logspace(0.0, -np.log10(condition), dim) * 10.0 ** rng.uniform(-2, 2, (size, 1))
+    scales = 10.0 ** rng.uniform(-2, 2, (size, 1))
+    eigenvalues = np.logspace(0.0, -np.log10(condition), dim) * scales
     return (rotations * eigenvalues[:, None, :]) @ np.swapaxes(rotations, -1, -2)
 
 
@@ -141,7 +142,8 @@ def test_standard_gamma_passes_ks_including_the_boost_below_one(concentration):
     samples = jax.jit(distributions._standard_gamma, static_argnums=(2, 3))(
         jax.random.key(1), concentration, (100_000,), jnp.float32
     )
-    assert scipy.stats.kstest(np.asarray(samples), scipy.stats.gamma(concentration).cdf).pvalue > 1e-3
+    reference = scipy.stats.gamma(concentration)
+    assert scipy.stats.kstest(np.asarray(samples), reference.cdf).pvalue > 1e-3
 
 
 @pytest.mark.parametrize(

@@ -198,8 +198,8 @@ def test_informative_init_matches_the_paper():
     state = search.init_informative(SMALL, **INFORMATIVE)
     stiffness = state.base_stiffness.mean[0]
     np.testing.assert_allclose(stiffness, np.diag([200.0, 100.0]))
-    np.testing.assert_allclose(state.base_damping.mean[0], 2 * np.sqrt(2.0 * np.diag([200.0, 100.0])),
-                               rtol=1e-6)
+    critical = 2 * np.sqrt(2.0 * np.diag([200.0, 100.0]))  # 2 sqrt(m s) per axis
+    np.testing.assert_allclose(state.base_damping.mean[0], critical, rtol=1e-6)
     np.testing.assert_allclose(state.stiffness.mean[0, 0], stiffness / 4, rtol=1e-6)
     np.testing.assert_allclose(state.damping.mean[0, 0], state.base_damping.mean[0] / 2, rtol=1e-6)
     np.testing.assert_array_equal(state.base_stiffness.dof, [30.0])
