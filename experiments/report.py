@@ -16,6 +16,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -30,14 +31,14 @@ SUMMARY_FILE = "summary.json"
 METRICS_FILE = "metrics.jsonl"
 REQUIRED_SUMMARY_KEYS = ("config", "seeds", "final_success_rate", "best_success_rate",
                          "iterations_to_80", "rollouts_to_80", "stability")
-STABILITY_KEYS = ("sampled_parameter_sets", "violations", "rollouts", "energy_rises")
+STABILITY_KEYS = ("sampled_parameter_sets", "violations", "rollouts", "energy_rises", "diverged")
 
 COLUMNS = (
-    "task", "K", "beta", "init", "init_stiffness", "num_samples", "seeds",
+    "task", "K", "beta", "init", "init_stiffness", "init_rotation_stiffness", "num_samples", "seeds",
     "final_success_median", "final_success_min", "final_success_max", "best_success_median",
     "iterations_to_80_median", "rollouts_to_80_median", "seeds_reaching_80",
     "final_ln_dof_base_stiffness_median",
-    "sampled_parameter_sets", "stability_violations", "rollouts", "energy_rises",
+    "sampled_parameter_sets", "stability_violations", "rollouts", "energy_rises", "diverged",
 )
 
 
@@ -53,6 +54,7 @@ class Configuration(NamedTuple):
     beta: float | None
     init: str | None
     init_stiffness: Any  # a number, or a tuple when the config lists one per axis
+    init_rotation_stiffness: Any  # 6-D tasks only (None for the 2-D ones)
     num_samples: int | None
 
     def sort_key(self) -> tuple:
@@ -97,7 +99,9 @@ def configuration_of(config: dict) -> Configuration:
     name = task.get("name") if isinstance(task, dict) else task
     return Configuration(
         task=str(name), K=config.get("K"), beta=config.get("beta"), init=config.get("init"),
-        init_stiffness=_hashable(config.get("init_stiffness")), num_samples=config.get("num_samples"),
+        init_stiffness=_hashable(config.get("init_stiffness")),
+        init_rotation_stiffness=config.get("init_rotation_stiffness") if name == "peg_in_hole" else None,
+        num_samples=config.get("num_samples"),
     )
 
 
@@ -204,6 +208,7 @@ def row_of(group: Group) -> dict[str, Any]:
         "stability_violations": stability["violations"],
         "rollouts": stability["rollouts"],
         "energy_rises": stability["energy_rises"],
+        "diverged": stability["diverged"],
     }
 
 
@@ -229,7 +234,8 @@ def _markdown_cells(row: dict[str, Any]) -> list[str]:
 
     return [
         row["task"], _text(row["K"]), _text(row["beta"]), _text(row["init"]),
-        _text(row["init_stiffness"]), _text(row["num_samples"]), str(row["seeds"]),
+        _text(row["init_stiffness"]), _text(row["init_rotation_stiffness"]), _text(row["num_samples"]),
+        str(row["seeds"]),
         f"{_percent(row['final_success_median'])} ({_percent(row['final_success_min'])}-"
         f"{_percent(row['final_success_max'])})",
         _percent(row["best_success_median"]),
@@ -237,13 +243,15 @@ def _markdown_cells(row: dict[str, Any]) -> list[str]:
         to_target(row["rollouts_to_80_median"]),
         _text(round(row["final_ln_dof_base_stiffness_median"], 2)),
         str(row["sampled_parameter_sets"]), str(row["stability_violations"]), str(row["energy_rises"]),
+        str(row["diverged"]),
     ]
 
 
 MARKDOWN_HEADER = (
-    "task", "K", "β", "init", "init stiffness", "N_s", "seeds", "final success: median (min-max)",
+    "task", "K", "β", "init", "init stiffness", "init rot. stiffness", "N_s", "seeds",
+    "final success: median (min-max)",
     "best success (median)", "iterations to 80% (seeds reaching)", "rollouts to 80%",
-    "ln ν(S⁰) final", "sampled sets", "violations", "energy rises",
+    "ln ν(S⁰) final", "sampled sets", "violations", "energy rises", "diverged",
 )
 
 
@@ -260,7 +268,8 @@ def _varying(configurations: Sequence[Configuration]) -> list[str]:
 
 
 def _label(configuration: Configuration, shown: Sequence[str]) -> str:
-    symbols = {"beta": "β", "init_stiffness": "init stiffness", "num_samples": "N_s"}
+    symbols = {"beta": "β", "init_stiffness": "init stiffness", "init_rotation_stiffness": "init rot. stiffness",
+               "num_samples": "N_s"}
     return ", ".join(f"{symbols.get(name, name)}={_text(getattr(configuration, name))}" for name in shown)
 
 
@@ -341,15 +350,17 @@ def write_markdown(groups: Sequence[Group], rows: Sequence[dict], figure_files: 
         "as never (so the median is *never* unless more than half of the seeds reached it). "
         "*ln ν(S⁰)*: degrees of freedom of the base-stiffness Wishart after the last iteration "
         "(median over seeds). Stability columns are totals over all runs: parameter sets sampled, those "
-        "violating eq. (6), and rollouts whose Lyapunov energy rose.",
+        "violating eq. (6), rollouts whose Lyapunov energy rose above its initial value by more than "
+        "0.1%, and rollouts that diverged (non-finite state: the 100 Hz sample-and-hold of very stiff or "
+        "very damped samples, which the continuous-time guarantee does not cover).",
     ]
     for figure_path, caption in figure_files:
         lines += ["", f"## {caption}", "", f"![{caption}]({figure_path.name})"]
     lines += ["", "## Runs", ""]
     run_rows = [
-        [_label(group.configuration, Configuration._fields), f"`{run_dir}`",
+        [_label(group.configuration, Configuration._fields), f"`{os.path.relpath(run_dir)}`",
          ", ".join(str(seed) for seed in summary["seeds"]), str(summary.get("device", "-")),
-         _text(summary.get("wall_s"))]
+         _text(round(summary["wall_s"], 1)) if "wall_s" in summary else "-"]
         for group in groups for run_dir, summary in group.runs
     ]
     lines += _markdown_table(("configuration", "run directory", "seeds", "device", "wall time [s]"), run_rows)
