@@ -18,8 +18,10 @@ BACKENDS = ("auto", "mjx", "native")
 def resolve_backend(backend: str) -> str:
     """`auto` is `native` when JAX runs on the CPU and `mjx` on an accelerator.
 
-    On the CPU the C engine is several times faster than MJX at the paper's batch sizes
-    (REFERENCE.md, section 5); an accelerator pays off with MJX.
+    On the CPU the C engine is much faster than MJX: on the 2-core development machine, for
+    block Task 1 with contact-rich policies, 8e4 against 5e3 physics steps/s for 15 rollouts
+    and 2.4e5 against 4e3 for 128 (REFERENCE.md, section 5, has earlier figures). MJX pays off
+    on an accelerator with many rollouts at once.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown rollout backend {backend!r}; choose one of {BACKENDS}")
@@ -126,9 +128,9 @@ def make_rollout(
     Args:
       task: the task (hashed by identity).
       backend: "mjx" (jitted MJX, float32 by default, CPU or accelerator), "native" (MuJoCo C
-        on a `mujoco.batch.Batch`, float64, CPU) or "auto" (see `resolve_backend`).
+        on a `mujoco.batch.Batch`, float64 physics, CPU) or "auto" (see `resolve_backend`).
       num_rollouts: B, the batch size.
-      decimation: keep every `decimation`-th state of the s and sd trajectories.
+      decimation: keep every `decimation`-th state of the qpos, s and sd trajectories.
       horizon: number of control steps T; by default `task.timing.horizon`.
     """
     return _build(

@@ -37,21 +37,25 @@ class MjxRollout:
                 readings = readings_from_mjx(model, data, task.site_id, task.body_id)
                 return control_step(task, params, readings, previous_wrench, is_final)
 
-            def control(carry, _):
+            def control(carry, is_final):
                 data, previous_wrench, alive = carry
-                ctrl, wrench, record = evaluate(data, previous_wrench, jnp.asarray(False))
+                ctrl, wrench, record = evaluate(data, previous_wrench, is_final)
                 alive = alive & record.healthy
                 # As MuJoCo's C engine does, a diverged simulation restarts from a finite state
                 # (its records stay unhealthy in `summarize`), so that NaNs do not keep the
                 # constraint solver at its iteration limit for the whole batch.
                 data = jax.tree.map(lambda x, y: jnp.where(alive, x, y), data, start)
-                ctrl = jnp.where(alive, ctrl, 0.0)
-                return (physics(data.replace(ctrl=ctrl)), wrench, alive), record
+                data = data.replace(ctrl=jnp.where(alive, ctrl, 0.0))
+                # No physics after the final state. `is_final` is not batched, so this stays a
+                # branch under vmap; one scan over all T + 1 states traces and compiles the
+                # readings, policy and task once (a separate final evaluation cost the peg
+                # ~30% more compile time).
+                data = lax.cond(is_final, lambda d: d, physics, data)
+                return (data, wrench, alive), record
 
             carry = (start, jnp.zeros(task.dim, initial_qpos.dtype), jnp.asarray(True))
-            (data, wrench, _), records = lax.scan(control, carry, length=horizon)
-            _, _, final = evaluate(data, wrench, jnp.asarray(True))
-            return jax.tree.map(lambda r, f: jnp.concatenate([r, f[None]]), records, final)
+            _, records = lax.scan(control, carry, jnp.arange(horizon + 1) == horizon)
+            return records
 
         def batch(params: IMogicParams, initial_qpos: jax.Array) -> Rollouts:
             return summarize(jax.vmap(one)(params, initial_qpos), decimation=decimation)

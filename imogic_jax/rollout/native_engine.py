@@ -1,10 +1,10 @@
-"""The native engine: MuJoCo's C physics on a persistent `mujoco.batch.Batch`.
+"""The native engine: MuJoCo's C physics on a long-lived `mujoco.batch.Batch`.
 
 Per control step: read `Readings` of every simulation (`BatchReader`), evaluate the shared
 `control_step` on the whole batch in one jitted `vmap`, write the controls and advance every
-simulation by `num_substeps` physics steps with `stage=mjSTAGE_VEL` (which leaves the readings
-of the new state current). Physics runs in float64; the policy and task code in JAX's default
-precision (float32 unless x64 is enabled), as in MJX. Scoping x64 to this engine with
+healthy simulation by `num_substeps` physics steps with `stage=mjSTAGE_VEL` (which leaves the
+readings of the new state current). Physics runs in float64; the policy and task code in JAX's
+default precision (float32 unless x64 is enabled), as in MJX. Scoping x64 to this engine with
 `jax.enable_x64` is unsafe: with jax 0.12.1, after a trace under it, a later float32 trace that
 closes over a NumPy float64 constant (a task's goal) failed to lower.
 

@@ -5,8 +5,7 @@ Gravity is off (a top-down view, as the block task). The channel runs along +x b
 boxes, its entrance at x = 0.2, 5 mm of clearance on either side of the sphere; the goal is
 its centre at (0.35, 0) inside it. Starts lie left of the obstacles (x <= 0.15), so a policy
 that arrives misaligned hits the face beside the entrance and may stay there, held by
-friction: outcomes depend on the impedance, as in the block insertion. With
-`obstacles=False` the boxes do not collide, for tests of free motion.
+friction: outcomes depend on the impedance, as in the block insertion.
 """
 
 import jax
@@ -20,7 +19,7 @@ _XML = """
 <mujoco model="point_mass">
   <compiler angle="radian"/>
   <option timestep="0.002" gravity="0 0 0" integrator="implicitfast" cone="elliptic"/>
-  <default><geom contype="{contype}" conaffinity="{contype}" friction="0.5"/></default>
+  <default><geom friction="0.5"/></default>
   <worldbody>
     <geom name="left" type="box" pos="0.3 0.085 0" size="0.1 0.05 0.05"/>
     <geom name="right" type="box" pos="0.3 -0.085 0" size="0.1 0.05 0.05"/>
@@ -28,7 +27,7 @@ _XML = """
     <body name="mass">
       <joint name="x" type="slide" axis="1 0 0" damping="1"/>
       <joint name="y" type="slide" axis="0 1 0" damping="1"/>
-      <geom name="sphere" type="sphere" size="0.03" mass="1" contype="1" conaffinity="1"/>
+      <geom name="sphere" type="sphere" size="0.03" mass="1"/>
       <site name="centre"/>
     </body>
   </worldbody>
@@ -44,14 +43,13 @@ MAX_START_X = 0.15
 
 
 class PointMass(Task):
-    def __init__(self, *, obstacles: bool = True, horizon: int = 100):
-        self.name = "point_mass" if obstacles else "point_mass_free"
-        self.model = mujoco.MjModel.from_xml_string(_XML.format(contype=int(obstacles)))
+    def __init__(self, *, horizon: int = 100):
+        self.name = "point_mass"
+        self.model = mujoco.MjModel.from_xml_string(_XML)
         self.dim = 2
         self.timing = Timing(control_dt=0.01, num_substeps=5, horizon=horizon)
         self.site_id = self.model.site("centre").id
         self.body_id = self.model.body("mass").id
-        self.obstacles = obstacles
 
     def observe(self, readings: Readings) -> Observation:
         jacobian = readings.jacp[:2]
@@ -90,5 +88,5 @@ class PointMass(Task):
             raise ValueError(f"a point-mass configuration is (x, y), got shape {qpos.shape}")
         if not np.all(np.isfinite(qpos)):
             raise ValueError("initial positions must be finite")
-        if self.obstacles and np.any(qpos[..., 0] > MAX_START_X):
+        if np.any(qpos[..., 0] > MAX_START_X):
             raise ValueError(f"starts must lie left of the channel, x <= {MAX_START_X}")

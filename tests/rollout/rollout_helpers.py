@@ -2,13 +2,19 @@
 optionally with mixture components, built in NumPy so that both engines get identical inputs."""
 
 import numpy as np
+import pytest
 
 from imogic_jax.policy import IMogicParams
 
+# Batch size and number of mixture components of the point-mass tests, free and contact-rich
+# alike: one program per engine.
+BATCH = 16
+NUM_COMPONENTS = 2
+
 # MJX runs its physics in float32, the native engine in float64 (the policy runs in float32 in
-# both). Over 1 s of free motion the trajectories were found to differ by at most 3e-7 m in s,
-# 2e-6 m/s in sd and 2e-6 J in V (point mass; the block: 2e-7, 1e-7, 8e-7); the bounds below
-# leave a margin of about 30.
+# both). Over 1 s of free motion the trajectories were found to differ by at most 4e-7 m in s,
+# 2e-7 m/s in sd and 1.3e-6 J in V (point mass; the block: 2e-7, 1e-7, 8e-7); the bounds below
+# leave a margin of 25 or more.
 S_ATOL, SD_ATOL, V_ATOL = 1e-5, 1e-4, 1e-4
 # V along free motion of a stable policy: the largest one-step increase found was below 0 (the
 # joint damping and the policy dissipate); float32 rounding of V (~10 J) allows ~1e-6 J.
@@ -62,3 +68,13 @@ def replace_rows(params: IMogicParams, rows, replacement: IMogicParams) -> IMogi
         return leaf
 
     return IMogicParams(*(put(a, b) for a, b in zip(params, replacement, strict=True)))
+
+
+def optional_task(name: str):
+    """The registry's task `name`, or a skip while its module is missing or does not import."""
+    from imogic_jax.tasks import make_task
+
+    try:
+        return make_task(name)
+    except (ImportError, AttributeError) as error:
+        pytest.skip(f"{name} is not available yet: {error}")

@@ -3,8 +3,14 @@
 import jax
 import numpy as np
 import pytest
-from conftest import optional_task
-from rollout_helpers import S_ATOL, SD_ATOL, V_ATOL, V_STEP_TOLERANCE, spring_dampers
+from rollout_helpers import (
+    S_ATOL,
+    SD_ATOL,
+    V_ATOL,
+    V_STEP_TOLERANCE,
+    optional_task,
+    spring_dampers,
+)
 
 from imogic_jax.rollout import make_rollout, stability_report
 
@@ -13,11 +19,12 @@ BLOCK_MASS = 2.04  # kg: the block and the armature of its slide joints
 # The block's centre stays left of x = 0.29 m in free motion: its front face (0.05 m ahead)
 # is then 1 cm short of the walls' front faces at x = 0.35 m.
 FREE_MAX_X = 0.29
-# Success agreement on the contact-rich set: 14 of 16 (0.875) here, 90 of 96 (0.94) over six
-# such sets. The rest disagree at the first impact on the slot's mouth, where the model's cap of
-# ls_iterations = 10 stops MuJoCo's and MJX's line searches at different points (with 50, the
-# trajectories agree to 1e-7 m through the impact and every outcome agrees).
-MIN_AGREEMENT = 12 / 16
+# Success agreement on contact-rich sets like the one below: 96 of 96 over six sets of 16 (30%
+# successes). Outcomes near the 10 mm threshold may flip between float32 and float64 physics,
+# so 14 of 16 are required. (With the model's earlier solver caps, iterations 10 and
+# ls_iterations 10, 90 of 96 agreed: the line searches stopped short at the first impact on
+# the slot's mouth, at different points in MuJoCo and MJX.)
+MIN_AGREEMENT = 14 / 16
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +53,12 @@ def free_results(task):
 
 @pytest.fixture(scope="module")
 def contact_results(task):
-    """Axis-aligned spring-dampers, stiff enough to reach and push into the slot in 1 s (with two
-    inactive mixture components: K as in the free set, so that one program serves both)."""
+    """Axis-aligned spring-dampers that reach and push into the slot within 1 s; laterally stiff
+    ones align and slide in, the others jam at the mouth. Two inactive mixture components: K as
+    in the free set, so that one program serves both."""
     rng = np.random.default_rng(0)
     stiffness = np.stack(
-        [10 ** rng.uniform(1.5, 3.0, BATCH), 10 ** rng.uniform(1.5, 3.3, BATCH)], axis=1
+        [10 ** rng.uniform(1.5, 2.8, BATCH), 10 ** rng.uniform(2.7, 3.8, BATCH)], axis=1
     )
     params = spring_dampers(stiffness, BLOCK_MASS, num_components=2)
     return run_both(task, params, task.sample_initial_qpos(rng, BATCH))
@@ -77,6 +85,7 @@ def test_engines_agree_on_contact_outcomes(contact_results):
     print(f"block task 1 contact set: success agreement {agreement:.3f} over {BATCH} rollouts "
           f"(native {int(np.sum(native.success))}, MJX {int(np.sum(mjx.success))} successes)")
     assert agreement >= MIN_AGREEMENT
+    assert 0 < np.sum(native.success) < BATCH
     # Contact-rich: most blocks end pressed against the slot's mouth or inside it.
     assert np.mean(np.abs(native.s[:, -1, 0]) < 0.11) > 0.5
     # In contact with passive walls V may dip and recover, but never exceeds V_0 (by 1 mJ).

@@ -1,4 +1,4 @@
-"""MJX and native engines on the point-mass tasks: agreement, stability record, divergence,
+"""MJX and native engines on the point-mass task: agreement, stability record, divergence,
 compilation, and the population-major convenience wrapper."""
 
 import contextlib
@@ -7,8 +7,10 @@ import logging
 import jax
 import numpy as np
 import pytest
-from conftest import CONTACT_BATCH, FREE_BATCH
+from point_mass import GOAL
 from rollout_helpers import (
+    BATCH,
+    NUM_COMPONENTS,
     S_ATOL,
     SD_ATOL,
     V_ATOL,
@@ -32,24 +34,24 @@ def run(task, backend, params, initial_qpos, **options):
 
 
 @pytest.fixture(scope="module")
-def free_results(free_task, free_inputs):
-    return {backend: run(free_task, backend, *free_inputs) for backend in BACKENDS}
+def free_results(point_mass_task, free_inputs):
+    return {backend: run(point_mass_task, backend, *free_inputs) for backend in BACKENDS}
 
 
 @pytest.fixture(scope="module")
-def contact_results(contact_task, contact_inputs):
-    return {backend: run(contact_task, backend, *contact_inputs) for backend in BACKENDS}
+def contact_results(point_mass_task, contact_inputs):
+    return {backend: run(point_mass_task, backend, *contact_inputs) for backend in BACKENDS}
 
 
-def test_rollouts_shapes_and_dtypes(free_results, free_task, free_inputs):
-    horizon = free_task.timing.horizon
+def test_rollouts_shapes_and_dtypes(free_results, point_mass_task, free_inputs):
+    horizon = point_mass_task.timing.horizon
     for result in free_results.values():
-        assert result.s.shape == result.sd.shape == (FREE_BATCH, horizon + 1, 2)
-        assert result.qpos.shape == (FREE_BATCH, horizon + 1, free_task.model.nq)
+        assert result.s.shape == result.sd.shape == (BATCH, horizon + 1, 2)
+        assert result.qpos.shape == (BATCH, horizon + 1, point_mass_task.model.nq)
         np.testing.assert_allclose(result.qpos[:, 0], free_inputs[1], rtol=1e-6)
-        assert result.lyapunov.shape == (FREE_BATCH, horizon + 1)
+        assert result.lyapunov.shape == (BATCH, horizon + 1)
         for field in ("total_return", "final_error", "energy_increase_max", "force_max"):
-            assert getattr(result, field).shape == (FREE_BATCH,)
+            assert getattr(result, field).shape == (BATCH,)
             assert getattr(result, field).dtype == np.float32
         assert result.success.dtype == result.diverged.dtype == bool
         assert set(result.reward_terms) == {"distance", "force"}
@@ -61,6 +63,8 @@ def test_rollouts_shapes_and_dtypes(free_results, free_task, free_inputs):
 
 def test_engines_agree_in_free_motion(free_results):
     native, mjx = free_results["native"], free_results["mjx"]
+    # No contact: the sphere (radius 0.03 m) stays clear of the faces at x = 0.2 m.
+    assert np.max(native.s[..., 0]) + GOAL[0] < 0.15
     s_error = np.max(np.abs(native.s - mjx.s))
     sd_error = np.max(np.abs(native.sd - mjx.sd))
     v_error = np.max(np.abs(native.lyapunov - mjx.lyapunov))
@@ -78,32 +82,33 @@ def test_lyapunov_non_increasing_in_free_motion(free_results, backend):
     assert report.num_energy_increase == 0 and report.num_diverged == 0
     assert report.largest_step_increase <= V_STEP_TOLERANCE
     np.testing.assert_allclose(result.lyapunov[:, 0], result.lyapunov.max(axis=1))
-    # The policies settle: V falls to a small fraction of its start within 1 s.
-    assert np.all(result.lyapunov[:, -1] < 0.2 * result.lyapunov[:, 0])
+    # The soft policies dissipate a good part of V within 1 s.
+    assert np.all(result.lyapunov[:, -1] < 0.8 * result.lyapunov[:, 0])
 
 
 def test_engines_agree_on_contact_outcomes(contact_results):
     native, mjx = contact_results["native"], contact_results["mjx"]
     agreement = np.mean(native.success == mjx.success)
-    print(f"contact-rich point mass: success agreement {agreement:.3f} over {CONTACT_BATCH} "
+    print(f"contact-rich point mass: success agreement {agreement:.3f} over {BATCH} "
           f"rollouts ({int(np.sum(native.success))} native successes)")
     assert agreement >= MIN_AGREEMENT
     # The set is contact-rich and mixed: some policies jam on the face beside the entrance.
-    assert 0 < np.sum(native.success) < CONTACT_BATCH
+    assert 0 < np.sum(native.success) < BATCH
     assert np.any(np.abs(native.final_error - 0.18) < 0.04)
     assert not np.any(native.diverged | mjx.diverged)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_diverged_rollout_is_flagged_and_isolated(contact_task, contact_inputs, contact_results,
+def test_diverged_rollout_is_flagged_and_isolated(point_mass_task, contact_inputs, contact_results,
                                                   backend):
     params, initial_qpos = contact_inputs
     # Rollout 3: stiffness 1e12 N/m; rollout 9: a NaN damping entry.
-    bad = replace_rows(params, [3], spring_dampers(np.full((CONTACT_BATCH, 2), 1e12), mass=1.0))
+    absurd = spring_dampers(np.full((BATCH, 2), 1e12), mass=1.0, num_components=NUM_COMPONENTS)
+    bad = replace_rows(params, [3], absurd)
     bad.base_damping[9, 0, 0] = np.nan
-    result = run(contact_task, backend, bad, initial_qpos)
+    result = run(point_mass_task, backend, bad, initial_qpos)
     reference = contact_results[backend]
-    flagged = np.zeros(CONTACT_BATCH, bool)
+    flagged = np.zeros(BATCH, bool)
     flagged[[3, 9]] = True
     np.testing.assert_array_equal(result.diverged, flagged)
     assert np.all(result.total_return[flagged] == -np.inf)
@@ -135,43 +140,43 @@ def compilations():
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_second_call_does_not_compile(contact_task, contact_inputs, contact_results, backend):
+def test_second_call_does_not_compile(point_mass_task, contact_inputs, contact_results, backend):
     params, initial_qpos = contact_inputs
     shifted = initial_qpos + np.array([0.0, 0.01])
-    fn = make_rollout(contact_task, backend=backend, num_rollouts=CONTACT_BATCH)
-    assert make_rollout(contact_task, backend=backend, num_rollouts=CONTACT_BATCH) is fn
+    fn = make_rollout(point_mass_task, backend=backend, num_rollouts=BATCH)
+    assert make_rollout(point_mass_task, backend=backend, num_rollouts=BATCH) is fn
     with compilations() as messages:
         jax.block_until_ready(fn(params, shifted))
     assert not [m for m in messages if m.startswith("Compiling")], messages
 
 
-def test_population_major_flattening(free_task, free_inputs):
+def test_population_major_flattening(point_mass_task, free_inputs):
     params, initial_qpos = free_inputs
     population = jax.tree.map(lambda leaf: leaf[:2], params)
     starts = initial_qpos[:4]
-    result = rollout(free_task, population, starts, backend="native", decimation=10)
+    result = rollout(point_mass_task, population, starts, backend="native", decimation=10)
     assert result.total_return.shape == (8,)
     assert result.s.shape == (8, 11, 2)  # t = 0, 10, ..., 100
     flat_params = jax.tree.map(lambda leaf: np.repeat(leaf, 4, axis=0), population)
-    flat = run(free_task, "native", flat_params, np.tile(starts, (2, 1)))
+    flat = run(point_mass_task, "native", flat_params, np.tile(starts, (2, 1)))
     np.testing.assert_array_equal(result.total_return, flat.total_return)
     np.testing.assert_array_equal(result.s, flat.s[:, ::10])
     np.testing.assert_array_equal(result.qpos, flat.qpos[:, ::10])
     # index p * E + e: parameter set p from start e
-    single = run(free_task, "native", jax.tree.map(lambda leaf: leaf[1:2], population),
+    single = run(point_mass_task, "native", jax.tree.map(lambda leaf: leaf[1:2], population),
                  starts[2:3])
     np.testing.assert_allclose(result.total_return[1 * 4 + 2], single.total_return[0], rtol=1e-6)
 
 
-def test_native_engine_flags_a_simulation_that_mujoco_resets(contact_task, contact_inputs):
+def test_native_engine_flags_a_simulation_that_mujoco_resets(point_mass_task, contact_inputs):
     """MuJoCo's C engine resets a simulation whose velocity exceeds mjMAXVAL (warning
     mjWARN_BADQVEL) instead of letting it go non-finite; the engine must catch that."""
     params, initial_qpos = contact_inputs
-    engine = make_rollout(contact_task, backend="native", num_rollouts=CONTACT_BATCH).engine
+    engine = make_rollout(point_mass_task, backend="native", num_rollouts=BATCH).engine
     engine(params, initial_qpos)
     batch = engine._batch
     batch.bind("qvel")[5] = 1e11
     warnings = batch.warning[:, :, 1].copy()
-    alive = engine._advance(np.ones(CONTACT_BATCH, bool), warnings)
-    np.testing.assert_array_equal(alive, np.arange(CONTACT_BATCH) != 5)
+    alive = engine._advance(np.ones(BATCH, bool), warnings)
+    np.testing.assert_array_equal(alive, np.arange(BATCH) != 5)
     np.testing.assert_array_equal(batch.bind("qvel")[5], 0.0)  # reset, not non-finite

@@ -4,7 +4,7 @@ arm with its mesh peg at only ~4e3 physics steps/s)."""
 import jax
 import numpy as np
 import pytest
-from conftest import optional_task
+from rollout_helpers import optional_task
 
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout import make_rollout

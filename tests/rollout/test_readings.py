@@ -5,8 +5,8 @@ import mujoco
 import mujoco.batch
 import numpy as np
 import pytest
-from conftest import optional_task
 from mujoco import mjx
+from rollout_helpers import optional_task
 
 from imogic_jax.rollout.readings import BatchReader, readings_from_mjdata, readings_from_mjx
 
@@ -28,19 +28,19 @@ def reference(task, qpos, qvel):
     return jax.tree.map(lambda *x: np.stack(x), *readings)
 
 
-def get_task(name, contact_task):
-    return contact_task if name == "point_mass" else optional_task(name)
+def get_task(name, point_mass_task):
+    return point_mass_task if name == "point_mass" else optional_task(name)
 
 
 @pytest.fixture(scope="module", params=["point_mass", "block_task1", "peg_in_hole"])
-def task(request, contact_task):
-    return get_task(request.param, contact_task)
+def task(request, point_mass_task):
+    return get_task(request.param, point_mass_task)
 
 
 # The peg's MJX readings are covered by its MJX-native rollout comparison (test_peg.py).
 @pytest.fixture(scope="module", params=["point_mass", "block_task1"])
-def planar_task(request, contact_task):
-    return get_task(request.param, contact_task)
+def planar_task(request, point_mass_task):
+    return get_task(request.param, point_mass_task)
 
 
 def test_batch_reader_matches_mjdata(task):

@@ -11,8 +11,8 @@ BATCH = 3
 
 
 @pytest.fixture(scope="module")
-def fn(contact_task):
-    return make_rollout(contact_task, backend="native", num_rollouts=BATCH, horizon=1)
+def fn(point_mass_task):
+    return make_rollout(point_mass_task, backend="native", num_rollouts=BATCH, horizon=1)
 
 
 @pytest.fixture(scope="module")
@@ -26,9 +26,10 @@ def test_valid_inputs_run(fn, inputs):
     assert fn(*inputs).total_return.shape == (BATCH,)
 
 
-def test_unknown_backend(contact_task):
-    with pytest.raises(ValueError, match=r"unknown rollout backend 'warp'.*'auto', 'mjx', 'native'"):
-        make_rollout(contact_task, backend="warp", num_rollouts=BATCH)
+def test_unknown_backend(point_mass_task):
+    allowed = r"'auto', 'mjx', 'native'"
+    with pytest.raises(ValueError, match=rf"unknown rollout backend 'warp'.*{allowed}"):
+        make_rollout(point_mass_task, backend="warp", num_rollouts=BATCH)
 
 
 def test_auto_backend_follows_jax():
@@ -37,10 +38,10 @@ def test_auto_backend_follows_jax():
 
 
 @pytest.mark.parametrize("name", ["num_rollouts", "decimation", "horizon"])
-def test_sizes_must_be_positive_integers(contact_task, name):
+def test_sizes_must_be_positive_integers(point_mass_task, name):
     options = {"num_rollouts": BATCH, name: 0}
     with pytest.raises(ValueError, match=f"{name} must be a positive integer"):
-        make_rollout(contact_task, backend="native", **options)
+        make_rollout(point_mass_task, backend="native", **options)
 
 
 def test_wrong_dimension(fn, inputs):
@@ -66,10 +67,10 @@ def test_leading_axis_must_be_num_rollouts(fn, inputs):
         fn(fewer, qpos)
 
 
-def test_any_number_of_components(contact_task, inputs):
+def test_any_number_of_components(point_mass_task, inputs):
     _, qpos = inputs
     plain = spring_dampers(np.full((BATCH, 2), 100.0), mass=1.0)  # K = 0
-    fn = make_rollout(contact_task, backend="native", num_rollouts=BATCH, horizon=1)
+    fn = make_rollout(point_mass_task, backend="native", num_rollouts=BATCH, horizon=1)
     assert np.all(np.isfinite(fn(plain, qpos).total_return))
 
 
@@ -93,10 +94,10 @@ def test_initial_qpos_rejected_by_task(fn, inputs):
         fn(params, inside_the_channel)
 
 
-def test_population_wrapper_checks(contact_task, inputs):
+def test_population_wrapper_checks(point_mass_task, inputs):
     params, qpos = inputs
     with pytest.raises(ValueError, match=r"expected \(E, nq\)"):
-        rollout(contact_task, params, qpos[0], backend="native", horizon=1)
+        rollout(point_mass_task, params, qpos[0], backend="native", horizon=1)
     with pytest.raises(ValueError, match=r"expected \(P, K\)"):
-        rollout(contact_task, jax.tree.map(lambda leaf: leaf[0], params), qpos,
+        rollout(point_mass_task, jax.tree.map(lambda leaf: leaf[0], params), qpos,
                 backend="native", horizon=1)
