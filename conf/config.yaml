@@ -18,6 +18,7 @@ init: uninformative     # or informative (paper, section V-B)
 init_stiffness: 10.0    # mean base stiffness at initialisation (N/m, translation)
 init_damping: null      # null: critically damped for the task's inertia at the start
 init_rotation_stiffness: 4.0   # N m/rad, 6-D tasks
+init_attractors: null   # or K points [[x, y], ...] in the goal frame: the attractors' initial mean
 checkpoints_to_keep: 3
 deploy: mean            # policy stored for deployment: distribution mean, or best_elite
 num_random_starts: 5    # final policy evaluated from this many random initial states

@@ -10,10 +10,11 @@ train() { .venv/bin/python -m experiments.train --multirun video=false "$@"; }
 train task=block_task1 num_seeds=5 hydra.sweep.dir="$RUNS/block_task1"
 train task=block_task2 num_seeds=5 hydra.sweep.dir="$RUNS/block_task2"
 train task=block_task3 K=8,16 num_seeds=5 hydra.sweep.dir="$RUNS/block_task3"
-# Peg-in-hole: K=2, beta=10, informative init; robustness to the initial base stiffness.
+# Peg-in-hole: K=2, beta=10, informative init (base stiffness by the paper's scheme for this arm);
+# robustness to the initial base stiffness; the authors' rotational stiffness of 4 N m/rad.
+train task=peg_in_hole num_seeds=5 hydra.sweep.dir="$RUNS/peg_in_hole_reaching"
 train task=peg_in_hole num_seeds=5 init_stiffness=100,150,200,300,400 hydra.sweep.dir="$RUNS/peg_in_hole"
-# ... and with the authors' rotational stiffness of 4 N m/rad instead of 20.
-train task=peg_in_hole num_seeds=5 init_rotation_stiffness=4 hydra.sweep.dir="$RUNS/peg_in_hole_rotation4"
+train task=peg_in_hole num_seeds=5 init_stiffness=200 init_rotation_stiffness=4 hydra.sweep.dir="$RUNS/peg_in_hole_rotation4"
 # K x beta sweep on Task 2 (3 seeds each).
 train task=block_task2 K=1,2,4,8,16 beta=0.3,1,3,10 num_seeds=3 figures=false hydra.sweep.dir="$RUNS/sweep_task2"
 

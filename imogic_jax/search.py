@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from imogic_jax.distributions import entropy_gamma, wishart_entropy, wishart_sample
 from imogic_jax.policy import IMogicParams, is_stable
@@ -222,6 +223,28 @@ def critical_damping(inertia, stiffness) -> np.ndarray:
              "two (..., D, D) arrays of one shape")
     root, inverse_root = _matrix_power(inertia, 0.5), _matrix_power(inertia, -0.5)
     return 2.0 * root @ _matrix_power(inverse_root @ stiffness @ inverse_root, 0.5) @ root
+
+
+def reaching_stiffness(inertia, duration: float, *, residual: float = 0.01) -> np.ndarray:
+    """The paper's informative base stiffness (section V-B): per axis, the stiffness of a
+    critically damped spring-damper that brings a start at rest to `residual` of its distance
+    from the goal in `duration` seconds of free motion.
+
+    A critically damped axis decays as (1 + w t) exp(-w t); w T solves (1 + w T) exp(-w T) =
+    `residual` (6.64 for 1 %), and k_i = M_ii w^2 with M_ii the diagonal of the inertia.
+
+    Args:
+        inertia: `(D, D)` SPD (task-space) inertia at the start.
+        duration: the episode length T (s), > 0.
+        residual: the fraction of the start distance left at T, in (0, 1).
+
+    Returns:
+        `(D, D)` diagonal float64 stiffness.
+    """
+    _require(0.0 < residual < 1.0, "residual", residual, "a number in (0, 1)")
+    _require(duration > 0.0, "duration", duration, "a number > 0 (s)")
+    omega_t = scipy.optimize.brentq(lambda x: (1.0 + x) * np.exp(-x) - residual, 1e-9, 100.0)
+    return np.diag(np.diag(np.asarray(inertia, np.float64)) * (omega_t / duration) ** 2)
 
 
 def structured_critical_damping(config: SearchConfig, inertia, stiffness) -> np.ndarray:

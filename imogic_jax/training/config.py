@@ -59,9 +59,11 @@ class TrainConfig:
     seed: int = 0
     num_seeds: int = 1
     init: str = "uninformative"
-    init_stiffness: float = 10.0  # N/m: mean base (translational) stiffness at initialisation
+    init_stiffness: float | None = 10.0  # N/m: mean base translational stiffness at initialisation;
+    # None (informative init only): the paper's scheme, `search.reaching_stiffness` for the episode
     init_damping: float | None = None  # N s/m; None: critically damped for the task's inertia
     init_rotation_stiffness: float = 4.0  # N m/rad, 6-D tasks only (the authors' value)
+    init_attractors: tuple[tuple[float, ...], ...] | None = None  # K points (goal frame): attractor mean
     backend: str = "auto"
     algo: AlgoConfig = AlgoConfig()
     checkpoints_to_keep: int = 3
@@ -85,11 +87,18 @@ class TrainConfig:
         _require(_is_int(self.num_seeds) and self.num_seeds >= 1, "num_seeds", self.num_seeds,
                  "an integer >= 1")
         _require(self.init in INITS, "init", self.init, f"one of {INITS}")
-        _require(_is_positive(self.init_stiffness), "init_stiffness", self.init_stiffness, "a finite number > 0")
+        _require(_is_positive(self.init_stiffness) or (self.init_stiffness is None and self.init == "informative"),
+                 "init_stiffness", self.init_stiffness,
+                 "a finite number > 0, or null with init=informative (computed by the paper's scheme)")
         _require(self.init_damping is None or _is_positive(self.init_damping), "init_damping",
                  self.init_damping, "null (critical damping) or a finite number > 0")
         _require(_is_positive(self.init_rotation_stiffness), "init_rotation_stiffness",
                  self.init_rotation_stiffness, "a finite number > 0")
+        if self.init_attractors is not None:
+            points = self.init_attractors
+            _require(len(points) == self.K and all(len(p) == len(points[0]) for p in points)
+                     and all(math.isfinite(x) for p in points for x in p), "init_attractors", points,
+                     f"null, or K = {self.K} points of D finite coordinates each (goal frame)")
         _require(self.backend in BACKENDS, "backend", self.backend, f"one of {BACKENDS}")
         _require(_is_int(self.checkpoints_to_keep) and self.checkpoints_to_keep >= 1,
                  "checkpoints_to_keep", self.checkpoints_to_keep, "an integer >= 1")
@@ -117,6 +126,8 @@ class TrainConfig:
         _reject_unknown(values, {f.name for f in dataclasses.fields(cls)} - {"task", "task_options", "algo",
                                                                               "backend"}, "")
         _reject_unknown(algo, {f.name for f in dataclasses.fields(AlgoConfig)}, "algo.")
+        if values.get("init_attractors") is not None:
+            values["init_attractors"] = tuple(tuple(point) for point in values["init_attractors"])
         return cls(task=task.pop("name"), task_options=task, algo=AlgoConfig(**algo), backend=backend, **values)
 
     def to_dict(self) -> dict[str, Any]:
@@ -130,6 +141,8 @@ class TrainConfig:
         """Inverse of `to_dict`."""
         values = dict(values)
         algo = AlgoConfig(**values.pop("algo"))
+        if values.get("init_attractors") is not None:
+            values["init_attractors"] = tuple(tuple(point) for point in values["init_attractors"])
         return cls(algo=algo, **values)
 
 

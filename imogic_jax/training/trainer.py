@@ -56,10 +56,15 @@ def initial_search_state(config: TrainConfig, task: Task, search_config: search.
     observation = start_observation(task)
     dim = task.dim
     translation = min(dim, 3)
-    stiffness = np.full(dim, config.init_rotation_stiffness)
-    stiffness[:translation] = config.init_stiffness
-    stiffness = np.diag(stiffness)
     inertia = np.asarray(observation.inertia)
+    translational = (
+        np.diag(search.reaching_stiffness(inertia, task.timing.duration))[:translation]
+        if config.init_stiffness is None
+        else config.init_stiffness
+    )
+    stiffness = np.full(dim, config.init_rotation_stiffness)
+    stiffness[:translation] = translational
+    stiffness = np.diag(stiffness)
     if config.init == "informative":
         return search.init_informative(
             search_config,
@@ -149,6 +154,12 @@ class Trainer:
     # -- state ---------------------------------------------------------------------------------
     def fresh_state(self) -> TrainState:
         single = initial_search_state(self.config, self.task, self.search_config)
+        if self.config.init_attractors is not None:
+            points = np.asarray(self.config.init_attractors, np.float32)
+            if points.shape[1] != self.task.dim:
+                raise ValueError(f"config key 'init_attractors' has points of {points.shape[1]} coordinates; "
+                                 f"task {self.task.name} needs D = {self.task.dim}")
+            single = single._replace(attractor_mean=jnp.asarray(points.reshape(-1)))
         mean = search.mean_params(single)
         return TrainState(
             search=_stack([single] * self.num_seeds),

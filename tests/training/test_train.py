@@ -135,11 +135,28 @@ def test_resume_refuses_missing_foreign_and_corrupted_checkpoints(tmp_path):
         ("backend=gpu", "backend"),
         ("task=block_task9", "block_task9"),
         ("foo=1", "foo"),
+        ("init_stiffness=null", "'init_stiffness' = None"),
+        ("init_attractors=[[0.1,0.2],[0.3,0.4]]", "'init_attractors'"),
     ],
 )
 def test_bad_config_is_rejected_naming_the_key(override, message):
     with pytest.raises(Exception, match=message):
         make_config(override)
+
+
+def test_attractor_waypoints_and_the_reaching_stiffness_enter_the_initial_state(tmp_path):
+    from imogic_jax import search
+    from imogic_jax.training.trainer import Trainer
+
+    config = make_config("task=block_task2", "K=2", "init_attractors=[[0.3,-0.4],[-0.1,0.0]]", *QUIET)
+    state = Trainer(config, tmp_path / "a").fresh_state()
+    np.testing.assert_allclose(state.search.attractor_mean[0], [0.3, -0.4, -0.1, 0.0], rtol=1e-6)
+    with pytest.raises(ValueError, match="D = 2"):
+        Trainer(make_config("K=1", "init_attractors=[[0.1,0.2,0.3]]"), tmp_path / "b").fresh_state()
+    peg = Trainer(make_config("task=peg_in_hole", *QUIET), tmp_path / "c")
+    expected = search.reaching_stiffness(peg.task.initial_inertia, peg.task.timing.duration).diagonal()[:3]
+    mean = search.mean_params(jax.tree.map(lambda leaf: leaf[0], peg.fresh_state().search))
+    np.testing.assert_allclose(np.diag(mean.base_stiffness)[:3], expected, rtol=1e-4)
 
 
 def _cli(*arguments: str, cwd: Path) -> subprocess.CompletedProcess:
