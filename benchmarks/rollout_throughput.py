@@ -61,8 +61,10 @@ def main(argv=None) -> None:
         for batch in args.batch:
             result = measure(task, backend, batch, args.repeats)
             results.append(result)
-            print(f"{task.name:12s} {backend:6s} batch {batch:6d}: {result['physics_steps_per_second']:10.3g} "
-                  f"physics steps/s ({result['seconds']:.3f} s per batch; first call {result['first_call_seconds']:.1f} s)")
+            rate, seconds, first = (result[key] for key in ("physics_steps_per_second", "seconds",
+                                                            "first_call_seconds"))
+            print(f"{task.name:12s} {backend:6s} batch {batch:6d}: {rate:10.3g} physics steps/s "
+                  f"({seconds:.3f} s per batch; first call {first:.1f} s)")
     if args.json:
         with open(args.json, "w") as file:
             json.dump({"device": device_description(), "versions": versions(), "results": results}, file, indent=2)

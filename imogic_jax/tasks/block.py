@@ -136,6 +136,14 @@ class BlockInsertion(Task):
             for wall in WALLS
         }
 
+    @property
+    def walls_in_goal_frame(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Each wall as (centre (2,), half-size (2,)) in the policy's coordinates s (for plots)."""
+        return [
+            (self.model.geom(wall).pos[:2] - self.goal, self.model.geom(wall).size[:2].copy())
+            for wall in WALLS
+        ]
+
     # -- the policy's view ------------------------------------------------------------------
 
     def observe(self, readings: Readings) -> Observation:

@@ -119,7 +119,7 @@ def finish(trainer: "Trainer", state: "TrainState", *, wall_s: float) -> dict[st
         draw_figures(trainer, metrics_by_seed, deploy, rollouts)
     if trainer.config.video:
         video.render_rollout(task.model, np.asarray(rollouts.qpos[0]), run_dir / FIGURES_DIR / "rollout.gif",
-                             fps=round(1.0 / task.timing.control_dt))
+                             fps=round(1.0 / task.timing.control_dt), camera="overview")
     summary = summarize(trainer, metrics_by_seed, evaluation, wall_s + time.perf_counter() - tick)
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     return summary
@@ -145,7 +145,7 @@ def draw_figures(trainer: "Trainer", metrics_by_seed: dict[int, list[dict[str, A
         figures.lyapunov_energy(energy_first, np.asarray(rollouts.lyapunov[0]), dt, directory / "lyapunov.png")
         if trainer.task.dim == 2:
             figures.potential_contour(params_first, path_first, deploy, path_last, directory / "potential.png",
-                                      walls=getattr(trainer.task, "walls_in_goal_frame", None))
+                                      walls=trainer.task.walls_in_goal_frame)
     if len(rollouts.success) > 1:
         figures.trajectories_from_random_starts(
             np.asarray(rollouts.s[1:]), dt, directory / "random_starts.png", success=np.asarray(rollouts.success[1:])

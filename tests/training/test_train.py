@@ -47,8 +47,9 @@ def latest_state(run_dir: Path):
 
 
 @pytest.mark.parametrize("task", ["block_task1", "block_task2", "block_task3", "peg_in_hole"])
-def test_three_iterations_write_every_output(task, tmp_path):
-    config = make_config(f"task={task}", "iterations=3", *QUIET)
+def test_three_iterations_write_every_output(task, tmp_path, caplog):
+    video = task == "block_task1"  # one task renders, where an offscreen OpenGL context exists
+    config = make_config(f"task={task}", "iterations=3", *([] if video else QUIET))
     summary = quiet_train(config, tmp_path)
     lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
     records = [json.loads(line) for line in lines]
@@ -73,6 +74,10 @@ def test_three_iterations_write_every_output(task, tmp_path):
         assert (tmp_path / "figures" / f"{figure}.png").stat().st_size > 0, figure
     if task.startswith("block"):
         assert (tmp_path / "figures" / "potential.png").exists()
+    if video:
+        rendered = list((tmp_path / "figures").glob("rollout.*"))
+        assert rendered or "no offscreen OpenGL context" in caplog.text
+        assert all(path.stat().st_size > 0 for path in rendered)
 
 
 def test_resume_after_an_interruption_equals_an_uninterrupted_run(tmp_path):

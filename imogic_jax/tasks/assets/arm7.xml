@@ -95,6 +95,7 @@
 
   <worldbody>
     <light pos="0.5 0 2" dir="0 0 -1"/>
+    <camera name="overview" pos="1.3 -0.9 0.8" xyaxes="0.57 0.82 0 -0.25 0.17 0.95"/>
     <geom name="floor" type="plane" size="1.5 1.5 0.01" rgba="0.3 0.3 0.3 1"/>
     <geom name="link0" type="capsule" fromto="0 0 0 0 0 0.14" size="0.07"/>
 

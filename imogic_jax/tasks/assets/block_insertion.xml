@@ -68,13 +68,17 @@
   </default>
 
   <worldbody>
-    <geom name="upper_wall" type="box" pos="0.40 0.05 0" size="0.05 0.10 0.06"/>
-    <geom name="lower_wall" type="box" pos="0.40 -0.25 0" size="0.05 0.10 0.06"/>
-    <geom name="back_wall" type="box" pos="0.50 -0.10 0" size="0.05 0.25 0.06"/>
+    <!-- For the rollout video only: a light and a camera looking straight down on the plane. -->
+    <light pos="0.4 -0.2 3" dir="0 0 -1" directional="true" diffuse="0.6 0.6 0.6"/>
+    <camera name="overview" pos="0.45 -0.25 1.4" xyaxes="1 0 0 0 1 0"/>
+    <geom name="ground" type="plane" pos="0.45 -0.25 -0.06" size="0.8 0.8 0.01" rgba="0.2 0.25 0.3 1"/>
+    <geom name="upper_wall" type="box" pos="0.40 0.05 0" size="0.05 0.10 0.06" rgba="0.55 0.55 0.6 1"/>
+    <geom name="lower_wall" type="box" pos="0.40 -0.25 0" size="0.05 0.10 0.06" rgba="0.55 0.55 0.6 1"/>
+    <geom name="back_wall" type="box" pos="0.50 -0.10 0" size="0.05 0.25 0.06" rgba="0.55 0.55 0.6 1"/>
     <body name="block">
       <joint name="block_x" type="slide" axis="1 0 0" damping="1" armature="0.04"/>
       <joint name="block_y" type="slide" axis="0 1 0" damping="1" armature="0.04"/>
-      <geom name="block" type="box" size="0.05 0.049 0.05" mass="2"/>
+      <geom name="block" type="box" size="0.05 0.049 0.05" mass="2" rgba="0.85 0.45 0.15 1"/>
       <site name="block_centre"/>
     </body>
   </worldbody>
