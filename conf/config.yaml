@@ -8,7 +8,7 @@ defaults:
   - backend: auto
 
 K: 1                    # number of spring-damper components of i-MOGIC
-beta: 1.0               # learning rate of eq. (8)
+beta: 1.0               # learning rate of eq. (7b)
 num_samples: 15         # N_s, rollouts per iteration (paper: 15)
 num_elites: 3           # N_e (paper: 3)
 iterations: 50

@@ -60,7 +60,7 @@ def main(cfg: DictConfig) -> None:
     try:
         config = TrainConfig.from_dict(OmegaConf.to_container(cfg, resolve=True))
         run_dir = run_directory(config, Path(HydraConfig.get().runtime.output_dir))
-    except ValueError as error:
+    except (ValueError, TypeError) as error:
         _fail(error)
     _configure_jax()
     from imogic_jax.training.trainer import train
@@ -69,7 +69,7 @@ def main(cfg: DictConfig) -> None:
           f"backend {config.backend}; writing to {run_dir}", flush=True)
     try:
         summary = train(config, run_dir, log=lambda line: print(line, flush=True))
-    except CheckpointError as error:
+    except (CheckpointError, ValueError) as error:  # also bad task options met when building the task
         _fail(error)
     if summary is not None:
         final = summary["final_success_rate"]

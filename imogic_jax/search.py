@@ -459,6 +459,27 @@ def init_informative(
     )
 
 
+def check_state(state: SearchState, params: SearchParams) -> None:
+    """Raises ValueError unless `state` (from a file, say) can only yield stable samples: every
+    Wishart/Gamma mean finite and positive definite, every dof finite, above d - 1 and at most
+    `params.max_dof`, the attractors' mean finite and covariance positive semi-definite.
+    Leaves may carry leading batch axes (several searches)."""
+    for name in FACTORS:
+        factor = getattr(state, name)
+        mean, dof = np.asarray(factor.mean, np.float64), np.asarray(factor.dof, np.float64)
+        if mean.size == 0:
+            continue
+        size = mean.shape[-1]
+        _require(np.all(np.isfinite(mean)) and np.all(np.linalg.eigvalsh(mean) > 0), f"{name} mean",
+                 "non-finite or not positive definite", "finite SPD matrices")
+        _require(np.all(np.isfinite(dof)) and np.all(dof > size - 1) and np.all(dof <= float(np.max(params.max_dof))),
+                 f"{name} dof", dof.tolist(), f"finite numbers in ({size - 1}, max_dof]")
+    covariance = np.asarray(state.attractor_cov, np.float64)
+    _require(np.all(np.isfinite(state.attractor_mean)) and np.all(np.isfinite(covariance))
+             and (covariance.size == 0 or np.all(np.linalg.eigvalsh(covariance) >= 0)),
+             "attractor distribution", "non-finite or indefinite", "a finite mean and a PSD covariance")
+
+
 def mean_params(state: SearchState) -> IMogicParams:
     """The mean of the sampling distribution as one parameter set (stable: every mean is SPD).
 
@@ -633,7 +654,8 @@ def _update_factor(
     """Eq. (7) for one factor; `elites` (N_e, *batch, d, d), `rate` = beta (R_e - R_b) / |R_b|."""
     return factor._replace(
         mean=_weighted_mean(weights, elites),  # eq. (7a)
-        dof=jnp.minimum(max_dof, factor.dof * jnp.exp(factor.gamma * rate)),  # eq. (7b)
+        # eq. (7b); the bound never lowers a dof that already exceeds it
+        dof=jnp.maximum(factor.dof, jnp.minimum(max_dof, factor.dof * jnp.exp(factor.gamma * rate))),
     )
 
 

@@ -1,5 +1,6 @@
 # @package _global_
-# 2-D block insertion, Task 3 of Khader et al. (2 mm clearance, 2 s); the paper's settings.
+# 2-D block insertion, Task 3 of Khader et al. (2 mm clearance, 2 s); the paper's Task 2 settings
+# (the paper did not solve Task 3, even with K = 16).
 K: 8
 beta: 1.0
 init: uninformative

@@ -75,16 +75,18 @@ class StabilityReport(NamedTuple):
     num_diverged: int
 
 
-def stability_report(rollouts: Rollouts, *, tolerance: float) -> StabilityReport:
+def stability_report(rollouts: Rollouts, *, tolerance: float | np.ndarray) -> StabilityReport:
     """Counts the rollouts in which V rose above its initial value by more than `tolerance`.
 
     With a stable policy in a passive environment V never exceeds V_0 (section 1 of
     REFERENCE.md); integration and contact-solver error make it rise slightly, which
-    `tolerance` (same unit as V, J for the block) absorbs. Diverged rollouts are counted
-    apart and left out of the other two figures; -inf when every rollout diverged.
+    `tolerance` (same unit as V, J for the block; a scalar or one per rollout, (B,)) absorbs.
+    Diverged rollouts are counted apart and left out of the other two figures; -inf when every
+    rollout diverged.
     """
     diverged = np.asarray(rollouts.diverged)
     kept = ~diverged
+    tolerance = np.broadcast_to(tolerance, diverged.shape)[kept]
     increase = np.asarray(rollouts.energy_increase_max)[kept]
     step = np.asarray(rollouts.energy_step_max)[kept]
     return StabilityReport(

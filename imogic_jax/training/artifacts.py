@@ -63,7 +63,7 @@ def summarize(trainer: "Trainer", metrics_by_seed: dict[int, list[dict[str, Any]
     reached = {seed: _first_reaching(values, SUCCESS_TARGET) for seed, values in success.items()}
     all_records = [record for records in metrics_by_seed.values() for record in records]
     return {
-        "config": {**config.to_dict(), "task": {"name": config.task, **config.task_options}},
+        "config": config.to_dict(),
         "seeds": list(config.seeds),
         "final_success_rate": {str(seed): values[-1] for seed, values in success.items()},
         "best_success_rate": {str(seed): max(values) for seed, values in success.items()},

@@ -90,8 +90,10 @@ class TrainConfig:
         _require(_is_positive(self.init_stiffness) or (self.init_stiffness is None and self.init == "informative"),
                  "init_stiffness", self.init_stiffness,
                  "a finite number > 0, or null with init=informative (computed by the paper's scheme)")
-        _require(self.init_damping is None or _is_positive(self.init_damping), "init_damping",
-                 self.init_damping, "null (critical damping) or a finite number > 0")
+        _require(self.init_damping is None or (_is_positive(self.init_damping) and self.init == "uninformative"),
+                 "init_damping", self.init_damping,
+                 "null (critical damping), or a finite number > 0 with init=uninformative "
+                 "(the informative init always damps critically)")
         _require(_is_positive(self.init_rotation_stiffness), "init_rotation_stiffness",
                  self.init_rotation_stiffness, "a finite number > 0")
         if self.init_attractors is not None:

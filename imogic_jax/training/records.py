@@ -1,6 +1,7 @@
 """The files of a run directory that are not checkpoints: metrics records and provenance."""
 
 import json
+import os
 import platform
 from pathlib import Path
 from typing import Any
@@ -13,11 +14,21 @@ SUMMARY_FILE = "summary.json"
 
 
 def truncate_metrics(path: Path, iterations_done: int) -> None:
-    """Drops records of iterations after the restored checkpoint (an interrupted write)."""
+    """Drops records of iterations after the restored checkpoint, and a last line cut short by a
+    kill; replaces the file atomically, so a kill during this loses nothing."""
     if not path.exists():
         return
-    kept = [line for line in path.read_text().splitlines() if line and json.loads(line)["iteration"] <= iterations_done]
-    path.write_text("".join(line + "\n" for line in kept))
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if record["iteration"] <= iterations_done:
+            kept.append(line)
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text("".join(line + "\n" for line in kept))
+    os.replace(partial, path)
 
 
 def read_metrics(run_dir: Path) -> dict[int, list[dict[str, Any]]]:

@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from imogic_jax import policy, search
-from imogic_jax.rollout import Rollouts, make_rollout
+from imogic_jax.rollout import Rollouts, make_rollout, stability_report
 from imogic_jax.rollout.readings import readings_from_mjdata
 from imogic_jax.tasks import Task, make_task
 from imogic_jax.training import artifacts, checkpoint
@@ -33,6 +33,10 @@ logger = logging.getLogger(__name__)
 # V may rise above V_0 by integration error alone; beyond this fraction of V_0 a rollout counts
 # as having gained energy.
 ENERGY_RISE_TOLERANCE = 1e-3
+# Keys of the configuration that a resumed run may change; any other must match the checkpoint's.
+RESUMABLE_CHANGES = frozenset(
+    {"iterations", "resume", "video", "figures", "checkpoints_to_keep", "deploy", "num_random_starts"}
+)
 
 
 class TrainState(NamedTuple):
@@ -101,6 +105,12 @@ def _merge_seeds(tree: Any) -> Any:
     return jax.tree.map(lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), tree)
 
 
+def _json_number(value: Any) -> float | None:
+    """A float for metrics.jsonl; None (JSON null) where it is not finite (a skipped update)."""
+    value = float(value)
+    return value if np.isfinite(value) else None
+
+
 class _Interrupt:
     """Turns SIGINT into a flag checked between iterations, so Ctrl-C saves and exits."""
 
@@ -149,12 +159,13 @@ class Trainer:
         self.initial_qpos = np.tile(self.task.initial_qpos(), (self.num_seeds * config.num_samples, 1))
         self._ask = jax.jit(jax.vmap(search.ask, in_axes=(0, 0, None)))
         self._tell = jax.jit(jax.vmap(search.tell, in_axes=(0, 0, 0, None)))
+        self._stable = jax.jit(jax.vmap(policy.is_stable))
         self.checkpointer = checkpoint.Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
 
     # -- state ---------------------------------------------------------------------------------
     def fresh_state(self) -> TrainState:
         single = initial_search_state(self.config, self.task, self.search_config)
-        if self.config.init_attractors is not None:
+        if self.config.init_attractors is not None and self.config.K > 0:
             points = np.asarray(self.config.init_attractors, np.float32)
             if points.shape[1] != self.task.dim:
                 raise ValueError(f"config key 'init_attractors' has points of {points.shape[1]} coordinates; "
@@ -199,14 +210,26 @@ class Trainer:
                     f"resume: checkpoint {self.checkpointer.directory / str(latest)} has {key}={meta.get(key)!r}, "
                     f"this run has {key}={value!r}; resume it with the same task, K and seeds"
                 )
-        stored = TrainConfig.from_stored(meta["config"])
-        for key in ("num_samples", "num_elites", "init", "beta", "backend"):
-            if getattr(stored, key) != getattr(self.config, key):
+        stored, current = meta["config"], self.config.to_dict()
+        for key in sorted((set(stored) | set(current)) - RESUMABLE_CHANGES):
+            if json.loads(json.dumps(stored.get(key))) != json.loads(json.dumps(current.get(key))):
                 raise checkpoint.CheckpointError(
-                    f"resume: the checkpoint was trained with {key}={getattr(stored, key)!r}, this run asks "
-                    f"for {getattr(self.config, key)!r}; a resumed run must keep it"
+                    f"resume: the checkpoint was trained with {key}={stored.get(key)!r}, this run asks for "
+                    f"{current.get(key)!r}; a resumed run may change only {', '.join(sorted(RESUMABLE_CHANGES))}"
                 )
-        return self.checkpointer.restore(latest, self.fresh_state()), latest
+        if self.config.iterations < latest:
+            raise checkpoint.CheckpointError(
+                f"resume: the checkpoint has {latest} iterations done, more than iterations={self.config.iterations}"
+            )
+        state = self.checkpointer.restore(latest, self.fresh_state())
+        try:
+            search.check_state(state.search, self.search_params)
+        except ValueError as error:
+            raise checkpoint.CheckpointError(
+                f"resume: checkpoint {self.checkpointer.directory / str(latest)} holds a search state that "
+                f"could sample unstable parameters ({error}); refusing it"
+            ) from error
+        return state, latest
 
     # -- one iteration --------------------------------------------------------------------------
     def iteration_keys(self, iteration: int) -> jax.Array:
@@ -216,11 +239,18 @@ class Trainer:
              ) -> tuple[TrainState, policy.IMogicParams, Rollouts, dict[str, Any]]:
         """Iteration `iteration` (0-based): ask, roll out, tell."""
         population, search_state = self._ask(self.iteration_keys(iteration), state.search, self.search_params)
-        rollouts = self.engine(_merge_seeds(population), self.initial_qpos)
+        flat = _merge_seeds(population)
+        # The sampler cannot produce unstable parameters; this guard makes sure none is ever run.
+        unstable = int(jnp.sum(~self._stable(flat)))
+        if unstable:
+            raise RuntimeError(f"iteration {iteration + 1}: {unstable} sampled parameter sets violate eq. (6); "
+                               "nothing was rolled out (a corrupted search state?)")
+        rollouts = self.engine(flat, self.initial_qpos)
         returns = rollouts.total_return.reshape(self.num_seeds, -1)
         search_state, metrics = self._tell(population, returns, search_state, self.search_params)
-        best_index = jnp.argmax(jnp.where(jnp.isfinite(returns), returns, -jnp.inf), axis=1)
-        iteration_best = jnp.take_along_axis(returns, best_index[:, None], axis=1)[:, 0]
+        finite_returns = jnp.where(jnp.isfinite(returns), returns, -jnp.inf)
+        best_index = jnp.argmax(finite_returns, axis=1)
+        iteration_best = jnp.take_along_axis(finite_returns, best_index[:, None], axis=1)[:, 0]
         improved = iteration_best > state.best_return
         picked = jax.tree.map(lambda leaf: leaf[jnp.arange(self.num_seeds), best_index], population)
         best_params = jax.tree.map(
@@ -238,15 +268,16 @@ class Trainer:
         records = []
         for index, seed in enumerate(self.config.seeds):
             seed_rollouts = jax.tree.map(lambda leaf, i=index: np.asarray(leaf[i]), per_seed)
-            healthy = ~seed_rollouts.diverged
-            increase = seed_rollouts.energy_increase_max[healthy]
-            rises = increase > ENERGY_RISE_TOLERANCE * seed_rollouts.lyapunov[healthy, 0]
+            report = stability_report(
+                seed_rollouts, tolerance=ENERGY_RISE_TOLERANCE * np.abs(seed_rollouts.lyapunov[:, 0])
+            )
+            increase = seed_rollouts.energy_increase_max[~seed_rollouts.diverged]
             records.append({
                 "iteration": iteration,
                 "seed": seed,
                 "rollouts": iteration * self.config.num_samples,
-                "return_mean": float(metrics["return_mean"][index]),
-                "return_elite": float(metrics["return_elite"][index]),
+                "return_mean": _json_number(metrics["return_mean"][index]),
+                "return_elite": _json_number(metrics["return_elite"][index]),
                 "success_rate": float(np.mean(seed_rollouts.success)),
                 "dof": {name: float(value[index]) for name, value in metrics["dof"].items()},
                 "entropy": {name: float(value[index]) for name, value in metrics["entropy"].items()},
@@ -254,8 +285,8 @@ class Trainer:
                 "sharpness_std": float(metrics["sharpness_std"][index]),
                 "stability_violations": int(metrics["stability_violations"][index]),
                 "energy_increase_max": float(np.max(increase, initial=0.0)),
-                "energy_rises": int(np.sum(rises)),
-                "diverged": int(np.sum(~healthy)),
+                "energy_rises": report.num_energy_increase,
+                "diverged": report.num_diverged,
                 "update_skipped": bool(metrics["update_skipped"][index]),
                 "wall_s": wall_s,
             })
@@ -273,9 +304,9 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
         truncate_metrics(metrics_path, done)
         log(f"resuming {run_dir} after iteration {done}")
     else:
-        if trainer.checkpointer.latest_iteration() is not None:
+        if trainer.checkpointer.latest_iteration() is not None or metrics_path.exists():
             raise checkpoint.CheckpointError(
-                f"{run_dir} already holds checkpoints: pass resume=true to continue that run, or use a new "
+                f"{run_dir} already holds a run: pass resume=true to continue it, or use a new "
                 "directory; nothing was overwritten"
             )
         state, done = trainer.fresh_state(), 0
@@ -289,9 +320,9 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
             # Metrics before the checkpoint: a kill in between leaves a record that resume drops.
             metrics_file.writelines(json.dumps(record) + "\n" for record in records)
             metrics_file.flush()
-            trainer.checkpointer.save(iteration + 1, state, trainer.meta(state, iteration + 1))
             if iteration == 0:
                 artifacts.save_first_iteration(run_dir, population, rollouts)
+            trainer.checkpointer.save(iteration + 1, state, trainer.meta(state, iteration + 1))
             log(progress_line(trainer.task.name, records, config.iterations))
             if interrupt.requested:
                 log(f"interrupted after iteration {iteration + 1}: checkpoint saved; continue with "

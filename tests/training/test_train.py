@@ -120,7 +120,9 @@ def test_resume_refuses_missing_foreign_and_corrupted_checkpoints(tmp_path):
         quiet_train(make_config("iterations=2", "K=2", "resume=true", *QUIET), run)
     with pytest.raises(checkpoint.CheckpointError, match="task"):
         quiet_train(make_config("iterations=2", "task=block_task2", "K=1", "resume=true", *QUIET), run)
-    with pytest.raises(checkpoint.CheckpointError, match="already holds checkpoints"):
+    with pytest.raises(checkpoint.CheckpointError, match="beta"):
+        quiet_train(make_config("iterations=2", "beta=3", "resume=true", *QUIET), run)
+    with pytest.raises(checkpoint.CheckpointError, match="already holds a run"):
         quiet_train(make_config("iterations=2", *QUIET), run)
     for path in (run / "checkpoints" / "1" / "state").rglob("*"):
         if path.is_file():
@@ -128,6 +130,18 @@ def test_resume_refuses_missing_foreign_and_corrupted_checkpoints(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="corrupted"):
         quiet_train(make_config("iterations=2", "resume=true", *QUIET), run)
     assert (run / "metrics.jsonl").read_text() == metrics_before
+
+
+def test_resume_refuses_a_search_state_that_could_sample_unstable_parameters(tmp_path):
+    from imogic_jax.training.trainer import Trainer
+
+    trainer = Trainer(make_config("iterations=2", *QUIET), tmp_path)
+    state = trainer.fresh_state()
+    damaged = state.search.base_stiffness._replace(mean=-state.search.base_stiffness.mean)
+    state = state._replace(search=state.search._replace(base_stiffness=damaged))
+    trainer.checkpointer.save(1, state, trainer.meta(state, 1))
+    with pytest.raises(checkpoint.CheckpointError, match="base_stiffness mean"):
+        quiet_train(make_config("iterations=2", "resume=true", *QUIET), tmp_path)
 
 
 @pytest.mark.parametrize(
