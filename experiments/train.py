@@ -37,6 +37,17 @@ def _configure_jax() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
 
 
+def compose_config(*overrides: str):
+    """The `TrainConfig` that `python -m experiments.train OVERRIDES...` runs (for notebooks, tests)."""
+    from hydra import compose, initialize_config_dir
+
+    from imogic_jax.training.config import TrainConfig
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        composed = compose("config", overrides=list(overrides))
+    return TrainConfig.from_dict(OmegaConf.to_container(composed, resolve=True))
+
+
 def run_directory(config, hydra_output: Path) -> Path:
     """`resume=<path>` continues that run in place; otherwise Hydra's output directory."""
     if isinstance(config.resume, str):

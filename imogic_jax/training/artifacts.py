@@ -23,6 +23,7 @@ logger = logging.getLogger(__name__)
 FIGURES_DIR = "figures"
 FIRST_ITERATION_FILE = "first_iteration.npz"
 SUCCESS_TARGET = 0.8
+EXPLORATION_ITERATIONS = 10  # Fig. 8a: the first iterations, where stable exploration matters most
 
 
 def _first(tree: Any) -> Any:
@@ -133,6 +134,12 @@ def draw_figures(trainer: "Trainer", metrics_by_seed: dict[int, list[dict[str, A
     figures.learning_curve(metrics_by_seed, directory / "learning_curve.png")
     figures.dof_growth(metrics_by_seed, directory / "dof_growth.png")
     figures.exploration_std(metrics_by_seed, directory / "exploration_std.png")
+    early = [
+        [value for value in record.get("distance_max", []) if value is not None]
+        for record in metrics_by_seed[trainer.config.seed][:EXPLORATION_ITERATIONS]
+    ]
+    if early and all(early):
+        figures.exploration_extent(early, directory / "exploration_extent.png")
     path_last = np.asarray(rollouts.s[0])
     stiffness, damping = jax.vmap(policy.impedance, in_axes=(None, 0))(deploy, path_last)
     figures.impedance_along_rollout(

@@ -287,6 +287,11 @@ class Trainer:
                 "energy_increase_max": float(np.max(increase, initial=0.0)),
                 "energy_rises": report.num_energy_increase,
                 "diverged": report.num_diverged,
+                # Per rollout, the farthest the controlled point got from the goal (m): Fig. 8a.
+                "distance_max": [
+                    _json_number(value)
+                    for value in np.max(np.linalg.norm(seed_rollouts.s[..., :3], axis=-1), axis=1)
+                ],
                 "update_skipped": bool(metrics["update_skipped"][index]),
                 "wall_s": wall_s,
             })

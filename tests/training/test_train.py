@@ -10,9 +10,8 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
 
-from experiments.train import CONFIG_DIR
+from experiments.train import compose_config
 from imogic_jax.training import checkpoint
 from imogic_jax.training.config import TrainConfig
 from imogic_jax.training.trainer import train
@@ -26,12 +25,7 @@ RECORD_KEYS = {
 QUIET = ["video=false"]
 
 
-def make_config(*overrides: str) -> TrainConfig:
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        composed = compose("config", overrides=list(overrides))
-    from omegaconf import OmegaConf
-
-    return TrainConfig.from_dict(OmegaConf.to_container(composed, resolve=True))
+make_config = compose_config
 
 
 def quiet_train(config: TrainConfig, run_dir: Path):
@@ -59,6 +53,7 @@ def test_three_iterations_write_every_output(task, tmp_path, caplog):
         assert record["stability_violations"] == 0
         assert {"base_stiffness", "base_damping"} <= set(record["dof"])
         assert 0.0 <= record["success_rate"] <= 1.0
+        assert len(record["distance_max"]) == config.num_samples
     assert [record["rollouts"] for record in records] == [15, 30, 45]
     stored = json.loads((tmp_path / "summary.json").read_text())
     assert stored == json.loads(json.dumps(summary))
@@ -70,7 +65,8 @@ def test_three_iterations_write_every_output(task, tmp_path, caplog):
     params, meta = checkpoint.load_policy(tmp_path)
     assert meta["task"] == task and meta["K"] == config.K
     assert params.base_stiffness.shape == (meta["D"], meta["D"])
-    for figure in ("learning_curve", "dof_growth", "exploration_std", "lyapunov", "impedance", "random_starts"):
+    for figure in ("learning_curve", "dof_growth", "exploration_std", "lyapunov", "impedance", "random_starts",
+                   "exploration_extent"):
         assert (tmp_path / "figures" / f"{figure}.png").stat().st_size > 0, figure
     if task.startswith("block"):
         assert (tmp_path / "figures" / "potential.png").exists()

@@ -1,0 +1,51 @@
+"""Stable exploration (the paper's Fig. 8a claim): 1000 policies sampled from each task's initial
+search distribution never leave the region that their Lyapunov function allows.
+
+Phi(s) >= 1/2 s^T S0 s (every mixture term is >= 0) and V_t <= V_0 for a stable policy in a
+passive environment, so |s_t| <= sqrt(2 V_0 / lambda_min(S0)) along the whole rollout.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+from experiments.train import compose_config
+from imogic_jax import search
+from imogic_jax.rollout import make_rollout
+from imogic_jax.tasks import make_task
+from imogic_jax.training.trainer import initial_search_state
+
+NUM_POLICIES = 1000
+# V may exceed V_0 by integration error: the bound allows 1e-3 V_0.
+ENERGY_SLACK = 1e-3
+
+
+@pytest.mark.parametrize("task_name", ["block_task1", "block_task2", "block_task3", "peg_in_hole"])
+def test_sampled_policies_stay_inside_the_bound_implied_by_their_initial_energy(task_name):
+    config = compose_config(f"task={task_name}", f"num_samples={NUM_POLICIES}")
+    task = make_task(task_name, **config.task_options)
+    search_config = search.SearchConfig(num_components=config.K, dim=task.dim, num_samples=NUM_POLICIES,
+                                        num_elites=config.num_elites, block_diagonal=task.dim == 6)
+    state = initial_search_state(config, task, search_config)
+    params, _ = search.ask(jax.random.PRNGKey(0), state, search.make_params(beta=config.beta))
+    engine = make_rollout(task, backend="native", num_rollouts=NUM_POLICIES)
+    rollouts = jax.device_get(engine(params, np.tile(task.initial_qpos(), (NUM_POLICIES, 1))))
+
+    healthy = ~rollouts.diverged
+    assert healthy.mean() > 0.99, f"{int((~healthy).sum())} of {NUM_POLICIES} rollouts diverged"
+    smallest_stiffness = np.linalg.eigvalsh(np.asarray(params.base_stiffness, np.float64))[:, 0]
+    initial_energy = rollouts.lyapunov[:, 0]
+    bound = np.sqrt(2.0 * initial_energy * (1.0 + ENERGY_SLACK) / smallest_stiffness)
+    farthest = np.max(np.linalg.norm(rollouts.s, axis=-1), axis=1)
+    ratio = (farthest / bound)[healthy]
+    print(f"{task_name}: farthest |s| / bound: max {ratio.max():.3f}, median {np.median(ratio):.3f}; "
+          f"farthest end-effector distance {farthest[healthy].max():.3f} m; "
+          f"{int((~healthy).sum())} diverged")
+    rise = (rollouts.energy_increase_max / initial_energy)[healthy]
+    print(f"  largest rise of V above V_0: {rise.max():.2e} V_0; rollouts above {ENERGY_SLACK:g} V_0: "
+          f"{int(np.sum(rise > ENERGY_SLACK))}")
+    assert np.all(ratio <= 1.0)
+    # In contact a few rollouts gain energy (measured: 1-2 of 1000 on the block tasks, by at most
+    # 5% of V_0): MuJoCo's soft contacts and the 100 Hz hold of the policy's force are not exactly
+    # passive. Training counts such rollouts (`energy_rises`).
+    assert np.mean(rise > ENERGY_SLACK) <= 0.005
