@@ -30,7 +30,6 @@ several betas) in one program. The initialisers validate concrete inputs and are
 """
 
 import dataclasses
-import math
 from typing import NamedTuple
 
 import jax
@@ -41,20 +40,12 @@ import scipy.optimize
 
 from imogic_jax.distributions import entropy_gamma, wishart_entropy, wishart_sample
 from imogic_jax.policy import IMogicParams, is_stable
+from imogic_jax.validation import is_int, is_number, require
 
 # The positive-definite factors, named as the fields of `IMogicParams` they sample.
 FACTORS = ("base_stiffness", "base_damping", "stiffness", "damping", "sharpness")
 _BLOCK_DIM = 3  # 6-D arm: translation and rotation blocks
 _MAX_DOF_LIMIT = 1e7  # largest dof at which the samplers are tested positive definite
-
-
-def _require(condition: bool, name: str, value, allowed: str) -> None:
-    if not condition:
-        raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,20 +68,20 @@ class SearchConfig:
     block_diagonal: bool = False
 
     def __post_init__(self):
-        _require(
-            _is_int(self.num_components) and self.num_components >= 0,
+        require(
+            is_int(self.num_components) and self.num_components >= 0,
             "SearchConfig.num_components", self.num_components, "an integer K >= 0",
         )
-        _require(_is_int(self.dim) and self.dim >= 1, "SearchConfig.dim", self.dim,
+        require(is_int(self.dim) and self.dim >= 1, "SearchConfig.dim", self.dim,
                  "an integer D >= 1")
-        _require(_is_int(self.num_samples) and self.num_samples >= 2,
+        require(is_int(self.num_samples) and self.num_samples >= 2,
                  "SearchConfig.num_samples", self.num_samples, "an integer N_s >= 2")
-        _require(
-            _is_int(self.num_elites) and 1 <= self.num_elites < self.num_samples,
+        require(
+            is_int(self.num_elites) and 1 <= self.num_elites < self.num_samples,
             "SearchConfig.num_elites", self.num_elites,
             f"an integer with 1 <= num_elites < num_samples = {self.num_samples}",
         )
-        _require(
+        require(
             isinstance(self.block_diagonal, bool) and (not self.block_diagonal or self.dim == 6),
             "SearchConfig.block_diagonal", self.block_diagonal,
             f"False, or True only with dim == 6 (got dim = {self.dim})",
@@ -137,19 +128,11 @@ def make_params(
         The parameters as float32 scalars.
     """
     for name, value in (("beta", beta), ("attractor_variance_floor", attractor_variance_floor)):
-        _require(_is_number(value) and value > 0, name, value, "a finite number > 0")
-    _require(_is_number(max_dof) and 2.0 <= max_dof <= _MAX_DOF_LIMIT, "max_dof", max_dof,
+        require(is_number(value) and value > 0, name, value, "a finite number > 0")
+    require(is_number(max_dof) and 2.0 <= max_dof <= _MAX_DOF_LIMIT, "max_dof", max_dof,
              f"a number with 2 <= max_dof <= {_MAX_DOF_LIMIT:g}")
     return SearchParams(*(jnp.asarray(value, jnp.float32)
                           for value in (beta, attractor_variance_floor, max_dof)))
-
-
-def _is_number(value) -> bool:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        return False
-    return not isinstance(value, bool) and math.isfinite(number)
 
 
 class WishartFactor(NamedTuple):
@@ -218,7 +201,7 @@ def critical_damping(inertia, stiffness) -> np.ndarray:
     inertia = np.asarray(inertia, np.float64)
     stiffness = np.asarray(stiffness, np.float64)
     square = inertia.ndim >= 2 and inertia.shape[-1] == inertia.shape[-2]
-    _require(square and inertia.shape == stiffness.shape,
+    require(square and inertia.shape == stiffness.shape,
              "critical_damping shapes", (inertia.shape, stiffness.shape),
              "two (..., D, D) arrays of one shape")
     root, inverse_root = _matrix_power(inertia, 0.5), _matrix_power(inertia, -0.5)
@@ -241,8 +224,8 @@ def reaching_stiffness(inertia, duration: float, *, residual: float = 0.01) -> n
     Returns:
         `(D, D)` diagonal float64 stiffness.
     """
-    _require(0.0 < residual < 1.0, "residual", residual, "a number in (0, 1)")
-    _require(duration > 0.0, "duration", duration, "a number > 0 (s)")
+    require(0.0 < residual < 1.0, "residual", residual, "a number in (0, 1)")
+    require(duration > 0.0, "duration", duration, "a number > 0 (s)")
     omega_t = scipy.optimize.brentq(lambda x: (1.0 + x) * np.exp(-x) - residual, 1e-9, 100.0)
     return np.diag(np.diag(np.asarray(inertia, np.float64)) * (omega_t / duration) ** 2)
 
@@ -270,18 +253,18 @@ def _spd(name: str, value, dim: int, *, allow_scalar: bool) -> np.ndarray:
         allowed += " or a positive scalar"
         if matrix.ndim == 0:
             matrix = matrix * np.eye(dim)
-    _require(matrix.shape == (dim, dim), f"{name} (shape)", matrix.shape, allowed)
+    require(matrix.shape == (dim, dim), f"{name} (shape)", matrix.shape, allowed)
     scale = np.max(np.abs(matrix), initial=0.0)
     symmetric = np.all(np.isfinite(matrix)) and np.all(np.abs(matrix - matrix.T) <= 1e-6 * scale)
     matrix = 0.5 * (matrix + matrix.T)
-    _require(symmetric and _cholesky_exists(matrix), name, np.asarray(value).tolist(),
+    require(symmetric and _cholesky_exists(matrix), name, np.asarray(value).tolist(),
              allowed + ", positive definite in float32 too (its Cholesky factor must exist)")
     return matrix
 
 
 def _check_block_diagonal(config: SearchConfig, name: str, matrix: np.ndarray) -> None:
     if config.block_diagonal:
-        _require(not np.any(matrix[:_BLOCK_DIM, _BLOCK_DIM:]), name, matrix.tolist(),
+        require(not np.any(matrix[:_BLOCK_DIM, _BLOCK_DIM:]), name, matrix.tolist(),
                  "a block-diagonal matrix (no translation-rotation coupling) when "
                  "block_diagonal=True")
 
@@ -341,11 +324,11 @@ def _make_state(
 
 
 def _check_positive(name: str, value) -> None:
-    _require(_is_number(value) and value > 0, name, value, "a finite number > 0")
+    require(is_number(value) and value > 0, name, value, "a finite number > 0")
 
 
 def _check_dof(name: str, value, dim: int) -> None:
-    _require(_is_number(value) and value > dim - 1, name, value,
+    require(is_number(value) and value > dim - 1, name, value,
              f"a finite number > {dim - 1} (Wishart dimension {dim} minus 1)")
 
 
@@ -432,9 +415,9 @@ def init_informative(
     base_stiffness = _spd("base_stiffness", base_stiffness, config.dim, allow_scalar=False)
     _check_block_diagonal(config, "base_stiffness", base_stiffness)
     position = np.asarray(initial_position, np.float64)
-    _require(position.shape == (config.dim,), "initial_position (shape)", position.shape,
+    require(position.shape == (config.dim,), "initial_position (shape)", position.shape,
              f"({config.dim},) (D = {config.dim})")
-    _require(np.all(np.isfinite(position)) and np.any(position != 0), "initial_position",
+    require(np.all(np.isfinite(position)) and np.any(position != 0), "initial_position",
              position.tolist(), "finite, and not the goal (all zeros)")
     _check_dof("dof", dof, config.block_dim)
     _check_dof("sharpness_dof", sharpness_dof, 1)
@@ -470,12 +453,12 @@ def check_state(state: SearchState, params: SearchParams) -> None:
         if mean.size == 0:
             continue
         size = mean.shape[-1]
-        _require(np.all(np.isfinite(mean)) and np.all(np.linalg.eigvalsh(mean) > 0), f"{name} mean",
+        require(np.all(np.isfinite(mean)) and np.all(np.linalg.eigvalsh(mean) > 0), f"{name} mean",
                  "non-finite or not positive definite", "finite SPD matrices")
-        _require(np.all(np.isfinite(dof)) and np.all(dof > size - 1) and np.all(dof <= float(np.max(params.max_dof))),
+        require(np.all(np.isfinite(dof)) and np.all(dof > size - 1) and np.all(dof <= float(np.max(params.max_dof))),
                  f"{name} dof", dof.tolist(), f"finite numbers in ({size - 1}, max_dof]")
     covariance = np.asarray(state.attractor_cov, np.float64)
-    _require(np.all(np.isfinite(state.attractor_mean)) and np.all(np.isfinite(covariance))
+    require(np.all(np.isfinite(state.attractor_mean)) and np.all(np.isfinite(covariance))
              and (covariance.size == 0 or np.all(np.linalg.eigvalsh(covariance) >= 0)),
              "attractor distribution", "non-finite or indefinite", "a finite mean and a PSD covariance")
 

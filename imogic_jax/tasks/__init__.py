@@ -6,6 +6,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing
+from imogic_jax.validation import reject_unknown
 
 TASK_NAMES = ("block_task1", "block_task2", "block_task3", "peg_in_hole")
 
@@ -15,12 +16,7 @@ def _with_reward(options: Mapping[str, Any], reward_class: type) -> dict[str, An
     options = dict(options)
     weights = options.get("reward")
     if isinstance(weights, Mapping):
-        known = {field.name for field in dataclasses.fields(reward_class)}
-        unknown = sorted(set(weights) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown reward weight(s) {', '.join(unknown)}; the weights are {', '.join(sorted(known))}"
-            )
+        reject_unknown(weights, (field.name for field in dataclasses.fields(reward_class)), "reward weight")
         options["reward"] = reward_class(**weights)
     return options
 

@@ -6,21 +6,24 @@ here, naming the key and what is allowed, before anything is compiled.
 """
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from typing import Any
 
 from imogic_jax.tasks import TASK_NAMES
+from imogic_jax.validation import is_int, is_number, reject_unknown, require
 
 INITS = ("informative", "uninformative")
-BACKENDS = ("auto", "native", "mjx")
+BACKENDS = ("auto", "native", "mjx")  # imogic_jax.rollout.BACKENDS, without importing the engines here
 DEPLOY_CHOICES = ("mean", "best_elite")
 ALGOS = ("imogic",)
 
 
 def _require(condition: bool, key: str, value: Any, allowed: str) -> None:
-    if not condition:
-        raise ValueError(f"config key {key!r} = {value!r} is not allowed: {allowed}")
+    require(condition, f"config key {key!r}", value, allowed)
+
+
+def _is_positive(value: Any) -> bool:
+    return is_number(value) and value > 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +42,7 @@ class AlgoConfig:
         _require(self.name in ALGOS, "algo.name", self.name, f"one of {ALGOS}")
         for key in ("attractor_variance_floor", "max_dof", "sharpness", "attractor_variance"):
             value = getattr(self, key)
-            _require(math.isfinite(value) and value > 0, f"algo.{key}", value, "a finite number > 0")
+            _require(_is_positive(value), f"algo.{key}", value, "a finite number > 0")
         for key in ("informative_dof", "sharpness_dof"):
             value = getattr(self, key)
             _require(value < self.max_dof, f"algo.{key}", value, f"below algo.max_dof = {self.max_dof}")
@@ -75,16 +78,16 @@ class TrainConfig:
 
     def __post_init__(self):
         _require(self.task in TASK_NAMES, "task", self.task, f"one of {', '.join(TASK_NAMES)}")
-        _require(_is_int(self.K) and self.K >= 0, "K", self.K, "an integer >= 0 (0: a plain spring-damper)")
+        _require(is_int(self.K) and self.K >= 0, "K", self.K, "an integer >= 0 (0: a plain spring-damper)")
         _require(_is_positive(self.beta), "beta", self.beta, "a finite number > 0")
-        _require(_is_int(self.num_samples) and self.num_samples >= 2, "num_samples", self.num_samples,
+        _require(is_int(self.num_samples) and self.num_samples >= 2, "num_samples", self.num_samples,
                  "an integer >= 2")
-        _require(_is_int(self.num_elites) and 1 <= self.num_elites < self.num_samples, "num_elites",
+        _require(is_int(self.num_elites) and 1 <= self.num_elites < self.num_samples, "num_elites",
                  self.num_elites, f"an integer in [1, num_samples - 1 = {self.num_samples - 1}]")
-        _require(_is_int(self.iterations) and self.iterations >= 1, "iterations", self.iterations,
+        _require(is_int(self.iterations) and self.iterations >= 1, "iterations", self.iterations,
                  "an integer >= 1")
-        _require(_is_int(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
-        _require(_is_int(self.num_seeds) and self.num_seeds >= 1, "num_seeds", self.num_seeds,
+        _require(is_int(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
+        _require(is_int(self.num_seeds) and self.num_seeds >= 1, "num_seeds", self.num_seeds,
                  "an integer >= 1")
         _require(self.init in INITS, "init", self.init, f"one of {INITS}")
         _require(_is_positive(self.init_stiffness) or (self.init_stiffness is None and self.init == "informative"),
@@ -98,14 +101,15 @@ class TrainConfig:
                  self.init_rotation_stiffness, "a finite number > 0")
         if self.init_attractors is not None:
             points = self.init_attractors
-            _require(len(points) == self.K and all(len(p) == len(points[0]) for p in points)
-                     and all(math.isfinite(x) for p in points for x in p), "init_attractors", points,
+            _require(isinstance(points, tuple) and len(points) == self.K
+                     and all(isinstance(p, tuple) and len(p) == len(points[0]) for p in points)
+                     and all(is_number(x) for p in points for x in p), "init_attractors", points,
                      f"null, or K = {self.K} points of D finite coordinates each (goal frame)")
         _require(self.backend in BACKENDS, "backend", self.backend, f"one of {BACKENDS}")
-        _require(_is_int(self.checkpoints_to_keep) and self.checkpoints_to_keep >= 1,
+        _require(is_int(self.checkpoints_to_keep) and self.checkpoints_to_keep >= 1,
                  "checkpoints_to_keep", self.checkpoints_to_keep, "an integer >= 1")
         _require(self.deploy in DEPLOY_CHOICES, "deploy", self.deploy, f"one of {DEPLOY_CHOICES}")
-        _require(_is_int(self.num_random_starts) and self.num_random_starts >= 0, "num_random_starts",
+        _require(is_int(self.num_random_starts) and self.num_random_starts >= 0, "num_random_starts",
                  self.num_random_starts, "an integer >= 0")
 
     @property
@@ -149,17 +153,6 @@ class TrainConfig:
 
 
 def _reject_unknown(values: Mapping[str, Any], known: set[str], prefix: str) -> None:
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(
-            f"unknown config key(s) {', '.join(prefix + key for key in unknown)}; "
-            f"the keys are {', '.join(prefix + key for key in sorted(known))}"
-        )
+    reject_unknown((prefix + key for key in values), (prefix + key for key in known), "config key")
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_positive(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value > 0
