@@ -33,10 +33,6 @@ class IMogicParams(NamedTuple):
     sharpness: jax.Array  # (K,)            l^k
 
     @property
-    def num_components(self) -> int:
-        return self.sharpness.shape[-1]
-
-    @property
     def dim(self) -> int:
         return self.base_stiffness.shape[-1]
 
@@ -89,8 +85,8 @@ def lyapunov(params: IMogicParams, s: jax.Array, sd: jax.Array, inertia: jax.Arr
     return 0.5 * sd @ inertia @ sd + potential(params, s)
 
 
-def _min_eigenvalue(matrices: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Smallest eigenvalue of the symmetric part and the largest |eigenvalue|, per matrix."""
+def _eigenvalue_range(matrices: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Smallest eigenvalue of the symmetric part, and its largest |eigenvalue|, per matrix."""
     symmetric = 0.5 * (matrices + jnp.swapaxes(matrices, -1, -2))
     eigenvalues = jnp.linalg.eigvalsh(symmetric)
     return eigenvalues[..., 0], jnp.max(jnp.abs(eigenvalues), axis=-1)
@@ -115,9 +111,9 @@ def is_stable(params: IMogicParams, *, rtol: float = 1e-6) -> jax.Array:
     Damping matrices need not be symmetric: only their symmetric part dissipates energy.
     """
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(leaf)) for leaf in params]))
-    base_min, _ = _min_eigenvalue(jnp.stack([params.base_stiffness, params.base_damping]))
+    base_min, _ = _eigenvalue_range(jnp.stack([params.base_stiffness, params.base_damping]))
     base_ok = jnp.all(base_min > 0.0)
-    mixture_min, mixture_max = _min_eigenvalue(
+    mixture_min, mixture_max = _eigenvalue_range(
         jnp.concatenate([params.stiffness, params.damping], axis=0)
     )
     mixture_ok = jnp.all(mixture_min >= -rtol * mixture_max)

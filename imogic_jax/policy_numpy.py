@@ -28,7 +28,7 @@ def to_numpy(params: IMogicParams) -> NumpyParams:
     return NumpyParams(*(np.asarray(leaf, dtype=np.float64) for leaf in params))
 
 
-def _alpha_and_beta(params: NumpyParams, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _alpha_and_exponent(params: NumpyParams, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     stiff_s = params.stiffness @ s  # (K, D)
     alpha = np.maximum(0.0, np.einsum("ki,ki->k", stiff_s, s - 2.0 * params.attractors))
     return alpha, params.sharpness * alpha**2 / 4.0
@@ -36,7 +36,7 @@ def _alpha_and_beta(params: NumpyParams, s: np.ndarray) -> tuple[np.ndarray, np.
 
 def wrench(params: NumpyParams, s: np.ndarray, sd: np.ndarray) -> np.ndarray:
     """u(s, sd) of eq. (3), (D,)."""
-    alpha, exponent = _alpha_and_beta(params, s)
+    alpha, exponent = _alpha_and_exponent(params, s)
     w = alpha * np.exp(-exponent)
     springs = np.einsum("kij,kj->ki", params.stiffness, s - params.attractors)
     dampers = params.damping @ sd
@@ -45,6 +45,6 @@ def wrench(params: NumpyParams, s: np.ndarray, sd: np.ndarray) -> np.ndarray:
 
 def lyapunov(params: NumpyParams, s: np.ndarray, sd: np.ndarray, inertia: np.ndarray) -> float:
     """V(s, sd) = 1/2 sd^T M sd + Phi(s)."""
-    _, exponent = _alpha_and_beta(params, s)
+    _, exponent = _alpha_and_exponent(params, s)
     mixture = -np.expm1(-exponent) / params.sharpness
     return float(0.5 * sd @ inertia @ sd + 0.5 * s @ params.base_stiffness @ s + mixture.sum())
