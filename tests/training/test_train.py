@@ -196,3 +196,13 @@ def test_cli_multirun_makes_one_directory_per_job(tmp_path):
     jobs = sorted(path for path in (tmp_path / "sweep").iterdir() if path.is_dir() and path.name[0].isdigit())
     assert len(jobs) == 2
     assert [json.loads((job / "summary.json").read_text())["config"]["K"] for job in jobs] == [1, 2]
+
+
+def test_hold_stability_reports_every_seed_of_a_run(tmp_path, capsys):
+    from experiments import hold_stability
+
+    quiet_train(make_config("iterations=1", "num_seeds=2", "figures=false", *QUIET), tmp_path / "run")
+    assert hold_stability.main([str(tmp_path)]) == 0
+    row = capsys.readouterr().out.splitlines()[-1]
+    assert "block_task1" in row and row.count(",") == 1  # two radii
+    assert hold_stability.main([str(tmp_path / "nothing-here")]) == 2
