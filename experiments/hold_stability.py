@@ -22,7 +22,8 @@ from imogic_jax.training.records import SUMMARY_FILE
 from imogic_jax.training.trainer import Trainer, start_observation
 
 
-def seed_radii(run_dir: Path) -> tuple[TrainConfig, list[float]]:
+def seed_radii(run_dir: Path, *, hold: float | None = None) -> tuple[TrainConfig, list[float]]:
+    """Per seed, the radius with the task's control period, or with `hold` seconds if given."""
     config = TrainConfig.from_stored(find_latest_meta(run_dir)["config"])
     trainer = Trainer(config, run_dir)
     state = trainer.checkpointer.restore(trainer.checkpointer.latest_iteration(), trainer.fresh_state())
@@ -32,26 +33,31 @@ def seed_radii(run_dir: Path) -> tuple[TrainConfig, list[float]]:
     for index in range(config.num_seeds):
         mean = search.mean_params(jax.tree.map(lambda leaf, i=index: leaf[i], state.search))
         radii.append(hold_spectral_radius(mean.base_stiffness, mean.base_damping, inertia,
-                                          trainer.task.timing.control_dt))
+                                          hold or trainer.task.timing.control_dt))
     return config, radii
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("paths", nargs="+", type=Path, help="run or multirun directories")
+    parser.add_argument("--fast-hold", type=float, default=0.002,
+                        help="a shorter hold (s) to compare with, e.g. the physics step (default 0.002)")
     args = parser.parse_args(argv)
     run_dirs = sorted({summary.parent for path in args.paths for summary in path.rglob(SUMMARY_FILE)
                        if (summary.parent / CHECKPOINT_DIR).is_dir()})
     if not run_dirs:
         print(f"hold_stability: no finished run with checkpoints under {', '.join(map(str, args.paths))}")
         return 2
-    print("| run | task | K | β | seeds with radius > 1 | radius per seed |")
-    print("|---|---|---|---|---|---|")
+    print("| run | task | K | β | seeds with radius > 1 | radius per seed | "
+          f"radius per seed, {args.fast_hold * 1e3:g} ms hold |")
+    print("|---|---|---|---|---|---|---|")
     for run_dir in run_dirs:
         config, radii = seed_radii(run_dir)
+        _, fast = seed_radii(run_dir, hold=args.fast_hold)
         unstable = sum(radius > 1.0 for radius in radii)
         print(f"| `{os.path.relpath(run_dir)}` | {config.task} | {config.K} | {config.beta:g} | "
-              f"{unstable}/{len(radii)} | {', '.join(f'{radius:.3f}' for radius in radii)} |")
+              f"{unstable}/{len(radii)} | {', '.join(f'{radius:.4f}' for radius in radii)} | "
+              f"{', '.join(f'{radius:.4f}' for radius in fast)} |")
     return 0
 
 

@@ -14,6 +14,7 @@ Collects every run directory (one holding `summary.json`) under the given paths,
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -26,6 +27,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from imogic_jax.training import figures
+from imogic_jax.training.config import AlgoConfig, TrainConfig
 
 SUMMARY_FILE = "summary.json"
 METRICS_FILE = "metrics.jsonl"
@@ -34,7 +36,7 @@ REQUIRED_SUMMARY_KEYS = ("config", "seeds", "final_success_rate", "best_success_
 STABILITY_KEYS = ("sampled_parameter_sets", "violations", "rollouts", "energy_rises", "diverged")
 
 COLUMNS = (
-    "task", "K", "beta", "init", "init_stiffness", "init_rotation_stiffness", "num_samples", "seeds",
+    "task", "K", "beta", "init", "init_stiffness", "init_rotation_stiffness", "num_samples", "other", "seeds",
     "final_success_median", "final_success_min", "final_success_max", "best_success_median",
     "iterations_to_80_median", "rollouts_to_80_median", "seeds_reaching_80",
     "final_ln_dof_base_stiffness_median",
@@ -56,6 +58,7 @@ class Configuration(NamedTuple):
     init_stiffness: Any  # a number, or a tuple when the config lists one per axis
     init_rotation_stiffness: Any  # 6-D tasks only (None for the 2-D ones)
     num_samples: int | None
+    other: str  # the settings outside these columns that differ from their defaults
 
     def sort_key(self) -> tuple:
         return tuple(_missing_last(value) for value in self)
@@ -102,7 +105,25 @@ def configuration_of(config: dict) -> Configuration:
         init_stiffness=_hashable(config.get("init_stiffness")),
         init_rotation_stiffness=config.get("init_rotation_stiffness") if name == "peg_in_hole" else None,
         num_samples=config.get("num_samples"),
+        other=_other_settings(config),
     )
+
+
+def _other_settings(config: dict) -> str:
+    """`key=value` for the settings, beyond the table's columns, that differ from the defaults
+    of `TrainConfig` and `AlgoConfig` (e.g. more iterations, attractor waypoints)."""
+    defaults = {field.name: field.default for field in dataclasses.fields(TrainConfig)}
+    parts = []
+    for key in ("iterations", "num_elites", "init_damping"):
+        if key in config and config[key] != defaults[key]:
+            parts.append(f"{key}={_text(config[key])}")
+    if config.get("init_attractors"):
+        parts.append(f"attractors on {len(config['init_attractors'])} waypoints")
+    algo_defaults = AlgoConfig()
+    for key, value in sorted(config.get("algo", {}).items()):
+        if getattr(algo_defaults, key, value) != value:
+            parts.append(f"algo.{key}={_text(value)}")
+    return ", ".join(parts) or "-"
 
 
 def find_run_dirs(paths: Sequence[Path]) -> list[Path]:
@@ -169,8 +190,12 @@ def collect(run_dirs: Sequence[Path]) -> list[Group]:
         metrics = _read_metrics(run_dir / METRICS_FILE)
         configuration = configuration_of(summary["config"])
         group = groups.setdefault(configuration, Group(configuration))
+        known = {seed.seed for seed in group.seeds}
+        new_seeds = [seed for seed in summary["seeds"] if int(seed) not in known]
+        if not new_seeds:  # a rerun of seeds the group has (runs are deterministic): count once
+            continue
         group.runs.append((run_dir, summary))
-        group.seeds += [_seed_result(run_dir, summary, metrics, seed) for seed in summary["seeds"]]
+        group.seeds += [_seed_result(run_dir, summary, metrics, seed) for seed in new_seeds]
     return sorted(groups.values(), key=lambda group: group.configuration.sort_key())
 
 
@@ -235,7 +260,7 @@ def _markdown_cells(row: dict[str, Any]) -> list[str]:
     return [
         row["task"], _text(row["K"]), _text(row["beta"]), _text(row["init"]),
         _text(row["init_stiffness"]), _text(row["init_rotation_stiffness"]), _text(row["num_samples"]),
-        str(row["seeds"]),
+        row["other"], str(row["seeds"]),
         f"{_percent(row['final_success_median'])} ({_percent(row['final_success_min'])}-"
         f"{_percent(row['final_success_max'])})",
         _percent(row["best_success_median"]),
@@ -248,7 +273,7 @@ def _markdown_cells(row: dict[str, Any]) -> list[str]:
 
 
 MARKDOWN_HEADER = (
-    "task", "K", "β", "init", "init stiffness", "init rot. stiffness", "N_s", "seeds",
+    "task", "K", "β", "init", "init stiffness", "init rot. stiffness", "N_s", "other settings", "seeds",
     "final success: median (min-max)",
     "best success (median)", "iterations to 80% (seeds reaching)", "rollouts to 80%",
     "ln ν(S⁰) final", "sampled sets", "violations", "energy rises", "diverged",
@@ -293,18 +318,22 @@ def _success_curves(groups: Sequence[Group], out: Path) -> Path | None:
 
 
 def _heatmaps(groups: Sequence[Group], rows: Sequence[dict], out: Path) -> list[tuple[Path, str]]:
-    """One heat map per set of 2+ configurations equal but for K and beta: (file, caption)."""
-    sets: dict[tuple, list[int]] = {}
+    """One heat map per set of configurations equal but for K and beta, with several of each:
+    (file, caption)."""
+    sets: dict[Configuration, list[int]] = {}
     for index, group in enumerate(groups):
-        c = group.configuration
-        sets.setdefault((c.task, c.init, c.init_stiffness, c.num_samples), []).append(index)
-    sets = {key: members for key, members in sets.items() if len(members) > 1}
-    per_task = {task: [key for key in sets if key[0] == task] for task, *_ in sets}
+        sets.setdefault(group.configuration._replace(K=None, beta=None), []).append(index)
+
+    def values(members, name):
+        return sorted({getattr(groups[i].configuration, name) for i in members}, key=_missing_last)
+
+    sets = {key: members for key, members in sets.items()
+            if len(values(members, "K")) > 1 and len(values(members, "beta")) > 1}
+    per_task = {key.task: [other for other in sets if other.task == key.task] for key in sets}
     drawn = []
     for key, members in sets.items():
-        task, init, init_stiffness, num_samples = key
-        ks = sorted({groups[i].configuration.K for i in members}, key=_missing_last)
-        betas = sorted({groups[i].configuration.beta for i in members}, key=_missing_last)
+        task, init, init_stiffness, num_samples = key.task, key.init, key.init_stiffness, key.num_samples
+        ks, betas = values(members, "K"), values(members, "beta")
         success = np.full((len(ks), len(betas)), np.nan)
         for i in members:
             c = groups[i].configuration
