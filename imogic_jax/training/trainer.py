@@ -22,8 +22,8 @@ import numpy as np
 
 from imogic_jax import policy, search
 from imogic_jax.rollout import Rollouts, make_rollout, stability_report
-from imogic_jax.rollout.readings import readings_from_mjdata
-from imogic_jax.tasks import Task, make_task
+from imogic_jax.rollout.readings import as_jax, readings_from_mjdata
+from imogic_jax.tasks import Observation, Task, make_task
 from imogic_jax.training import artifacts, checkpoint
 from imogic_jax.training.config import TrainConfig
 from imogic_jax.training.records import METRICS_FILE, progress_line, truncate_metrics
@@ -47,12 +47,11 @@ class TrainState(NamedTuple):
     best_params: policy.IMogicParams  # (num_seeds, ...) the parameters that achieved it
 
 
-def start_observation(task: Task) -> Any:
+def start_observation(task: Task) -> Observation:
     """The task's observation at its nominal start, at rest."""
     data = mujoco.MjData(task.model)
     data.qpos[:] = task.initial_qpos()
-    readings = readings_from_mjdata(task.model, data, task.site_id, task.body_id)
-    return task.observe(jax.tree.map(jnp.asarray, readings))
+    return task.observe(as_jax(readings_from_mjdata(task.model, data, task.site_id, task.body_id)))
 
 
 def initial_search_state(config: TrainConfig, task: Task, search_config: search.SearchConfig) -> search.SearchState:
