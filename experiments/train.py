@@ -23,7 +23,9 @@ CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
 def _configure_jax() -> None:
+    """Compilation cache outside the repo; quiet JAX, orbax and MuJoCo logs."""
     import jax
+    import mujoco
 
     with contextlib.redirect_stdout(io.StringIO()):
         import mujoco.mjx  # noqa: F401  (its import prints a notice about the optional warp backend)
@@ -35,6 +37,10 @@ def _configure_jax() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     for name in ("absl", "jax", "orbax", "jax._src"):
         logging.getLogger(name).setLevel(logging.WARNING)
+    # MuJoCo prints a warning for each diverging simulation and appends it to ./MUJOCO_LOG.TXT;
+    # the engines flag those rollouts (metrics.jsonl: `diverged`), so keep them out of the console.
+    mujoco_log = logging.getLogger("mujoco")
+    mujoco.set_mju_user_warning(lambda message: mujoco_log.debug(message))
 
 
 def compose_config(*overrides: str):
