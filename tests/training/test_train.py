@@ -203,6 +203,7 @@ def test_hold_stability_reports_every_seed_of_a_run(tmp_path, capsys):
 
     quiet_train(make_config("iterations=1", "num_seeds=2", "figures=false", *QUIET), tmp_path / "run")
     assert hold_stability.main([str(tmp_path)]) == 0
-    row = capsys.readouterr().out.splitlines()[-1]
-    assert "block_task1" in row and row.count(",") == 1  # two radii
+    cells = [cell.strip() for cell in capsys.readouterr().out.splitlines()[-1].split("|")[1:-1]]
+    assert cells[1] == "block_task1"
+    assert [len(cell.split(", ")) for cell in cells[-2:]] == [2, 2]  # each seed at 10 ms and at 2 ms
     assert hold_stability.main([str(tmp_path / "nothing-here")]) == 2
