@@ -11,19 +11,21 @@ import argparse
 import os
 from pathlib import Path
 
-import jax
-import numpy as np
-
-from imogic_jax import search
-from imogic_jax.sampled_data import hold_spectral_radius
-from imogic_jax.training.checkpoint import CHECKPOINT_DIR, find_latest_meta
-from imogic_jax.training.config import TrainConfig
-from imogic_jax.training.records import SUMMARY_FILE
-from imogic_jax.training.trainer import Trainer, start_observation
+from experiments.train import configure_runtime
 
 
-def seed_radii(run_dir: Path, *, hold: float | None = None) -> tuple[TrainConfig, list[float]]:
-    """Per seed, the radius with the task's control period, or with `hold` seconds if given."""
+def seed_radii(run_dir: Path, *, hold: float | None = None):
+    """The run's TrainConfig and, per seed, the radius with the task's control period (or with
+    `hold` seconds if given)."""
+    import jax
+    import numpy as np
+
+    from imogic_jax import search
+    from imogic_jax.sampled_data import hold_spectral_radius
+    from imogic_jax.training.checkpoint import find_latest_meta
+    from imogic_jax.training.config import TrainConfig
+    from imogic_jax.training.trainer import Trainer, start_observation
+
     config = TrainConfig.from_stored(find_latest_meta(run_dir)["config"])
     trainer = Trainer(config, run_dir)
     state = trainer.checkpointer.restore(trainer.checkpointer.latest_iteration(), trainer.fresh_state())
@@ -43,6 +45,10 @@ def main(argv=None) -> int:
     parser.add_argument("--fast-hold", type=float, default=0.002,
                         help="a shorter hold (s) to compare with, e.g. the physics step (default 0.002)")
     args = parser.parse_args(argv)
+    configure_runtime()  # before imogic_jax's modules import MJX
+    from imogic_jax.training.checkpoint import CHECKPOINT_DIR
+    from imogic_jax.training.records import SUMMARY_FILE
+
     run_dirs = sorted({summary.parent for path in args.paths for summary in path.rglob(SUMMARY_FILE)
                        if (summary.parent / CHECKPOINT_DIR).is_dir()})
     if not run_dirs:

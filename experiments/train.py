@@ -22,8 +22,9 @@ from omegaconf import DictConfig, OmegaConf
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
-def _configure_jax() -> None:
-    """Compilation cache outside the repo; quiet JAX, orbax and MuJoCo logs."""
+def configure_runtime() -> None:
+    """For the command-line tools: JAX's compilation cache outside the repo; quiet JAX, orbax and
+    MuJoCo logs. Call before importing the rest of imogic_jax."""
     import jax
     import mujoco
 
@@ -79,7 +80,7 @@ def main(cfg: DictConfig) -> None:
         run_dir = run_directory(config, Path(HydraConfig.get().runtime.output_dir))
     except (ValueError, TypeError) as error:
         _fail(error)
-    _configure_jax()
+    configure_runtime()
     from imogic_jax.training.trainer import train
 
     print(f"imogic_jax: {config.task}, K={config.K}, beta={config.beta}, seeds {list(config.seeds)}, "
