@@ -14,6 +14,7 @@ import time
 import jax
 import numpy as np
 
+from experiments.train import configure_runtime
 from imogic_jax import search
 from imogic_jax.rollout import make_rollout
 from imogic_jax.tasks import TASK_NAMES, make_task
@@ -54,6 +55,7 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", help="also write the measurements to this file")
     args = parser.parse_args(argv)
+    configure_runtime()
     task = make_task(args.task)
     print(f"device: {device_description()}; versions: {versions()}")
     results = []
