@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from imogic_jax.policy import IMogicParams
+from imogic_jax.rollout import stability_report
 
 # Batch size and number of mixture components of the point-mass tests, free and contact-rich
 # alike: one program per engine.
@@ -19,6 +20,18 @@ S_ATOL, SD_ATOL, V_ATOL = 1e-5, 1e-4, 1e-4
 # V along free motion of a stable policy: the largest one-step increase found was below 0 (the
 # joint damping and the policy dissipate); float32 rounding of V (~10 J) allows ~1e-6 J.
 V_STEP_TOLERANCE = 1e-5
+
+
+def assert_free_motion_dissipates(result) -> None:
+    """No rollout's V rose above V_0 or by more than V_STEP_TOLERANCE in one step; none diverged."""
+    report = stability_report(result, tolerance=V_STEP_TOLERANCE)
+    assert report.num_energy_increase == 0 and report.num_diverged == 0
+    assert report.largest_step_increase <= V_STEP_TOLERANCE
+
+
+def success_agreement(native, mjx) -> float:
+    """Fraction of rollouts whose success the two engines agree on."""
+    return float(np.mean(native.success == mjx.success))
 
 
 def spring_dampers(

@@ -7,9 +7,10 @@ from rollout_helpers import (
     S_ATOL,
     SD_ATOL,
     V_ATOL,
-    V_STEP_TOLERANCE,
+    assert_free_motion_dissipates,
     optional_task,
     spring_dampers,
+    success_agreement,
 )
 
 from imogic_jax.rollout import make_rollout, stability_report
@@ -73,15 +74,13 @@ def test_engines_agree_in_free_motion(task, free_results):
     print(f"block free motion, MJX vs native: |ds| {s_error:.1e} m, |dsd| {sd_error:.1e} m/s, "
           f"|dV| {v_error:.1e} J")
     assert s_error < S_ATOL and sd_error < SD_ATOL and v_error < V_ATOL
-    for backend, result in free_results.items():
-        report = stability_report(result, tolerance=V_STEP_TOLERANCE)
-        assert report.num_energy_increase == 0 and report.num_diverged == 0, backend
-        assert report.largest_step_increase <= V_STEP_TOLERANCE, backend
+    for result in free_results.values():
+        assert_free_motion_dissipates(result)
 
 
 def test_engines_agree_on_contact_outcomes(contact_results):
     native, mjx = contact_results["native"], contact_results["mjx"]
-    agreement = np.mean(native.success == mjx.success)
+    agreement = success_agreement(native, mjx)
     print(f"block task 1 contact set: success agreement {agreement:.3f} over {BATCH} rollouts "
           f"(native {int(np.sum(native.success))}, MJX {int(np.sum(mjx.success))} successes)")
     assert agreement >= MIN_AGREEMENT

@@ -14,9 +14,10 @@ from rollout_helpers import (
     S_ATOL,
     SD_ATOL,
     V_ATOL,
-    V_STEP_TOLERANCE,
+    assert_free_motion_dissipates,
     replace_rows,
     spring_dampers,
+    success_agreement,
 )
 
 from imogic_jax.rollout import make_rollout, rollout, stability_report
@@ -78,9 +79,7 @@ def test_engines_agree_in_free_motion(free_results):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_lyapunov_non_increasing_in_free_motion(free_results, backend):
     result = free_results[backend]
-    report = stability_report(result, tolerance=V_STEP_TOLERANCE)
-    assert report.num_energy_increase == 0 and report.num_diverged == 0
-    assert report.largest_step_increase <= V_STEP_TOLERANCE
+    assert_free_motion_dissipates(result)
     np.testing.assert_allclose(result.lyapunov[:, 0], result.lyapunov.max(axis=1))
     # The soft policies dissipate a good part of V within 1 s.
     assert np.all(result.lyapunov[:, -1] < 0.8 * result.lyapunov[:, 0])
@@ -88,7 +87,7 @@ def test_lyapunov_non_increasing_in_free_motion(free_results, backend):
 
 def test_engines_agree_on_contact_outcomes(contact_results):
     native, mjx = contact_results["native"], contact_results["mjx"]
-    agreement = np.mean(native.success == mjx.success)
+    agreement = success_agreement(native, mjx)
     print(f"contact-rich point mass: success agreement {agreement:.3f} over {BATCH} "
           f"rollouts ({int(np.sum(native.success))} native successes)")
     assert agreement >= MIN_AGREEMENT

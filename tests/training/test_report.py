@@ -112,10 +112,10 @@ def test_report_pools_seeds_and_computes_the_table(runs, tmp_path):
     assert peg["init_stiffness"] == "[200.0, 200.0, 200.0]" and peg["init"] == "informative"
 
     markdown = (out / "results.md").read_text()
-    assert "| block_task2 | 8 | 1 | uninformative | 1 | - | 15 | iterations=10 | 3 | 80% (60%-100%) | 90% | 7 (2/3) | 105 | 6 |" \
-        in markdown
-    assert "| block_task2 | 1 | 1 | uninformative | 1 | - | 15 | iterations=10 | 3 | 20% (0%-40%) | 30% | never (0/3) | never |" \
-        in markdown
+    assert ("| block_task2 | 8 | 1 | uninformative | 1 | - | 15 | iterations=10 | 3 | 80% (60%-100%) | 90% "
+            "| 7 (2/3) | 105 | 6 |") in markdown
+    assert ("| block_task2 | 1 | 1 | uninformative | 1 | - | 15 | iterations=10 | 3 | 20% (0%-40%) | 30% "
+            "| never (0/3) | never |") in markdown
     assert "| peg_in_hole | 0 | 10 | informative | [200, 200, 200] | - | 15 | iterations=10 | 1 |" in markdown
     for figure in ("success_curves.png", "heatmap_block_task2.png"):
         assert (out / figure).read_bytes()[:8] == PNG_SIGNATURE
