@@ -24,3 +24,4 @@ test: $(VENV)/.installed
 
 lint: $(VENV)/.installed
 	$(PY) -m ruff check imogic_jax experiments benchmarks tests
+	$(PY) -m mypy

@@ -1,0 +1,1 @@
+"""Throughput benchmarks of imogic_jax (not installed with the package)."""

@@ -14,9 +14,10 @@ import time
 import jax
 import numpy as np
 
-from experiments.train import configure_runtime
 from imogic_jax import search
+from imogic_jax.impedance_design import structured_critical_damping
 from imogic_jax.rollout import make_rollout
+from imogic_jax.runtime import configure_runtime
 from imogic_jax.tasks import TASK_NAMES, make_task
 from imogic_jax.training.records import device_description, versions
 
@@ -24,8 +25,8 @@ from imogic_jax.training.records import device_description, versions
 def sample_policies(task, num: int, seed: int):
     config = search.SearchConfig(num_components=2, dim=task.dim, num_samples=num, num_elites=1,
                                  block_diagonal=task.dim == 6)
-    state = search.init_uninformative(config, stiffness=100.0, damping=search.structured_critical_damping(
-        config, np.eye(task.dim) * 2.0, np.eye(task.dim) * 100.0))
+    state = search.init_uninformative(config, stiffness=100.0, damping=structured_critical_damping(
+        np.eye(task.dim) * 2.0, np.eye(task.dim) * 100.0, num_blocks=config.num_blocks))
     population, _ = search.ask(jax.random.PRNGKey(seed), state, search.make_params())
     return population
 

@@ -56,6 +56,7 @@ from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.special import digamma, gammaln
 
 _FLOOR_IN_EPS = 32  # tau = 32 eps(dtype): see the module docstring
@@ -64,7 +65,7 @@ _GAMMA_DOF_STEP = 100.0  # the authors' finite-difference step for gamma
 _HIGHEST = jax.lax.Precision.HIGHEST
 
 
-def _floor(dtype) -> jax.Array:
+def _floor(dtype) -> np.floating:
     return _FLOOR_IN_EPS * jnp.finfo(dtype).eps
 
 
@@ -75,7 +76,7 @@ def _as_float(mean, dof) -> tuple[jax.Array, jax.Array]:
 
 
 def _lgamma_remainder(x: jax.Array) -> jax.Array:
-    """ln Gamma(x) - [(x - 1/2) ln x - x + ln(2 pi) / 2], O(1/x) (Abramowitz-Stegun 6.1.41)."""
+    """Ln Gamma(x) - [(x - 1/2) ln x - x + ln(2 pi) / 2], O(1/x) (Abramowitz-Stegun 6.1.41)."""
     inv = 1.0 / x
     inv2 = inv * inv
     series = inv * (1 / 12 - inv2 * (1 / 360 - inv2 * (1 / 1260 - inv2 / 1680)))
@@ -93,7 +94,7 @@ def _digamma_remainder(x: jax.Array) -> jax.Array:
 
 
 def _half_dofs(dof: jax.Array, dim: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """a = nu/2, c_i = (i - 1)/2 and a_i = a - c_i, the arguments of Gamma_D(nu/2); (..., D)."""
+    """A = nu/2, c_i = (i - 1)/2 and a_i = a - c_i, the arguments of Gamma_D(nu/2); (..., D)."""
     a = 0.5 * dof[..., None]
     c = 0.5 * jnp.arange(dim, dtype=dof.dtype)
     return a, c, a - c

@@ -10,94 +10,133 @@ A state-dependent mixture of spring-dampers around the goal (the origin of `s`):
 with potential `Phi(s) = 1/2 s^T S0 s + sum_k (1 - beta_k(s)) / l_k`, so that
 `u = -grad Phi(s) - Dbar(s) sd`, and Lyapunov function `V = 1/2 sd^T M sd + Phi(s)`.
 Globally asymptotically stable in free motion (gravity compensated) under eq. (6):
-`S0 = S0^T > 0, D0 > 0, S_k = S_k^T >= 0, D_k >= 0, l_k > 0`.
+`S0 = S0^T > 0, D0 > 0, S_k = S_k^T >= 0, D_k >= 0, l_k > 0`. docs/method.md derives it.
 
 Every function here acts on one parameter set and one state; `jax.vmap` adds population and
 state axes. K = 0 (a plain spring-damper) works throughout: the sums over k are empty.
+
+One implementation serves JAX and NumPy: each function computes with the namespace of its
+inputs (`jax.numpy` when any input is a JAX array or tracer, else `numpy`). A real-time loop on
+a robot therefore evaluates the same formulas in float64 NumPy, in microseconds and with no JAX
+dispatch, as training evaluates under `jit`.
 """
 
-from typing import NamedTuple
+from types import ModuleType
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class IMogicParams(NamedTuple):
-    """Parameters theta of eq. (5); `D = dim(s)`, `K` = number of mixture components."""
+    """Parameters theta of eq. (5); `D = dim(s)`, `K` = number of mixture components.
 
-    base_stiffness: jax.Array  # (D, D)     S^0
-    base_damping: jax.Array  # (D, D)       D^0
-    stiffness: jax.Array  # (K, D, D)       S^k
-    damping: jax.Array  # (K, D, D)         D^k
-    attractors: jax.Array  # (K, D)         s^k (mu_k)
-    sharpness: jax.Array  # (K,)            l^k
+    Leaves are JAX or NumPy arrays; batch axes (a population) lead every leaf.
+    """
+
+    base_stiffness: Any  # (D, D)     S^0
+    base_damping: Any  # (D, D)       D^0
+    stiffness: Any  # (K, D, D)       S^k
+    damping: Any  # (K, D, D)         D^k
+    attractors: Any  # (K, D)         s^k (mu_k)
+    sharpness: Any  # (K,)            l^k
 
     @property
     def dim(self) -> int:
+        """D, the dimension of the state s."""
         return self.base_stiffness.shape[-1]
 
+    @property
+    def num_components(self) -> int:
+        """K, the number of mixture components."""
+        return self.sharpness.shape[-1]
 
-def _alpha(params: IMogicParams, s: jax.Array) -> jax.Array:
+    @staticmethod
+    def shapes(num_components: int, dim: int, leading: tuple[int, ...] = ()) -> "IMogicParams":
+        """The shape of every leaf for K = `num_components`, D = `dim` and batch axes `leading`."""
+        k, d = num_components, dim
+        return IMogicParams(
+            base_stiffness=(*leading, d, d),
+            base_damping=(*leading, d, d),
+            stiffness=(*leading, k, d, d),
+            damping=(*leading, k, d, d),
+            attractors=(*leading, k, d),
+            sharpness=(*leading, k),
+        )
+
+
+def namespace(*arrays: Any) -> ModuleType:
+    """`jax.numpy` if any of `arrays` (or of their leaves) is a JAX array or tracer, else `numpy`."""
+    leaves = jax.tree.leaves(arrays)
+    return jnp if any(isinstance(leaf, jax.Array) for leaf in leaves) else np
+
+
+def _alpha(xp: ModuleType, params: IMogicParams, s) -> Any:
     """alpha_k(s) = max(0, s^T S_k (s - 2 mu_k)), shape (K,)."""
-    stiff_s = jnp.einsum("kij,j->ki", params.stiffness, s)  # S_k s (S_k symmetric)
-    return jnp.maximum(0.0, jnp.einsum("ki,ki->k", stiff_s, s - 2.0 * params.attractors))
+    stiff_s = xp.einsum("kij,j->ki", params.stiffness, s)  # S_k s (S_k symmetric)
+    return xp.maximum(0.0, xp.einsum("ki,ki->k", stiff_s, s - 2.0 * params.attractors))
 
 
-def weights(params: IMogicParams, s: jax.Array) -> jax.Array:
+def weights(params: IMogicParams, s) -> Any:
     """Mixing weights w_k(s) = alpha_k exp(-l_k alpha_k^2 / 4), shape (K,)."""
-    alpha = _alpha(params, s)
-    return alpha * jnp.exp(-params.sharpness * alpha**2 / 4.0)
+    xp = namespace(params, s)
+    alpha = _alpha(xp, params, s)
+    return alpha * xp.exp(-params.sharpness * alpha**2 / 4.0)
 
 
-def potential(params: IMogicParams, s: jax.Array) -> jax.Array:
+def potential(params: IMogicParams, s) -> Any:
     """Phi(s) = 1/2 s^T S0 s + sum_k (1 - beta_k(s)) / l_k, a scalar; Phi(0) = 0."""
-    alpha = _alpha(params, s)
+    xp = namespace(params, s)
+    alpha = _alpha(xp, params, s)
     # -expm1(-x) = 1 - exp(-x) without cancellation for the small alpha near the goal.
-    mixture = -jnp.expm1(-params.sharpness * alpha**2 / 4.0) / params.sharpness
-    return 0.5 * s @ params.base_stiffness @ s + jnp.sum(mixture)
+    mixture = -xp.expm1(-params.sharpness * alpha**2 / 4.0) / params.sharpness
+    return 0.5 * s @ params.base_stiffness @ s + xp.sum(mixture)
 
 
-def impedance(params: IMogicParams, s: jax.Array) -> tuple[jax.Array, jax.Array]:
+def impedance(params: IMogicParams, s) -> tuple[Any, Any]:
     """Combined stiffness Sbar = S0 + sum_k w_k S_k and damping Dbar = D0 + sum_k w_k D_k.
 
     Returns two (D, D) matrices: the impedance the policy presents at `s` (Fig. 6b-c).
     """
+    xp = namespace(params, s)
     w = weights(params, s)
-    stiffness = params.base_stiffness + jnp.einsum("k,kij->ij", w, params.stiffness)
-    damping = params.base_damping + jnp.einsum("k,kij->ij", w, params.damping)
+    stiffness = params.base_stiffness + xp.einsum("k,kij->ij", w, params.stiffness)
+    damping = params.base_damping + xp.einsum("k,kij->ij", w, params.damping)
     return stiffness, damping
 
 
-def wrench(params: IMogicParams, s: jax.Array, sd: jax.Array) -> jax.Array:
+def wrench(params: IMogicParams, s, sd) -> Any:
     """The policy's force/torque u(s, sd), eq. (3); shape (D,)."""
+    xp = namespace(params, s, sd)
     w = weights(params, s)
-    springs = jnp.einsum("kij,kj->ki", params.stiffness, s - params.attractors)  # S_k (s - mu_k)
-    dampers = jnp.einsum("kij,j->ki", params.damping, sd)  # D_k sd
+    springs = xp.einsum("kij,kj->ki", params.stiffness, s - params.attractors)  # S_k (s - mu_k)
+    dampers = xp.einsum("kij,j->ki", params.damping, sd)  # D_k sd
     return (
         -params.base_stiffness @ s
         - params.base_damping @ sd
-        - jnp.einsum("k,ki->i", w, springs + dampers)
+        - xp.einsum("k,ki->i", w, springs + dampers)
     )
 
 
-def lyapunov(params: IMogicParams, s: jax.Array, sd: jax.Array, inertia: jax.Array) -> jax.Array:
+def lyapunov(params: IMogicParams, s, sd, inertia) -> Any:
     """V(s, sd) = 1/2 sd^T M sd + Phi(s), with M the (task-space) inertia (D, D); a scalar."""
     return 0.5 * sd @ inertia @ sd + potential(params, s)
 
 
-def _eigenvalue_range(matrices: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _eigenvalue_range(xp: ModuleType, matrices) -> tuple[Any, Any]:
     """Smallest eigenvalue of the symmetric part, and its largest |eigenvalue|, per matrix."""
-    symmetric = 0.5 * (matrices + jnp.swapaxes(matrices, -1, -2))
-    eigenvalues = jnp.linalg.eigvalsh(symmetric)
-    return eigenvalues[..., 0], jnp.max(jnp.abs(eigenvalues), axis=-1)
+    symmetric = 0.5 * (matrices + xp.swapaxes(matrices, -1, -2))
+    eigenvalues = xp.linalg.eigvalsh(symmetric)
+    return eigenvalues[..., 0], xp.max(xp.abs(eigenvalues), axis=-1)
 
 
-def _is_symmetric(matrices: jax.Array, rtol: float) -> jax.Array:
-    asymmetry = jnp.max(jnp.abs(matrices - jnp.swapaxes(matrices, -1, -2)), axis=(-2, -1))
-    return jnp.all(asymmetry <= rtol * jnp.max(jnp.abs(matrices), axis=(-2, -1)))
+def _is_symmetric(xp: ModuleType, matrices, rtol: float) -> Any:
+    asymmetry = xp.max(xp.abs(matrices - xp.swapaxes(matrices, -1, -2)), axis=(-2, -1))
+    return xp.all(asymmetry <= rtol * xp.max(xp.abs(matrices), axis=(-2, -1)))
 
 
-def is_stable(params: IMogicParams, *, rtol: float = 1e-6) -> jax.Array:
+def is_stable(params: IMogicParams, *, rtol: float = 1e-6) -> Any:
     """Whether `params` satisfy the stability conditions of eq. (6), as a boolean scalar.
 
     Numerically, with eigenvalues of the symmetric parts computed in the arrays' dtype:
@@ -110,13 +149,14 @@ def is_stable(params: IMogicParams, *, rtol: float = 1e-6) -> jax.Array:
     - every l_k > 0.
     Damping matrices need not be symmetric: only their symmetric part dissipates energy.
     """
-    finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(leaf)) for leaf in params]))
-    base_min, _ = _eigenvalue_range(jnp.stack([params.base_stiffness, params.base_damping]))
-    base_ok = jnp.all(base_min > 0.0)
+    xp = namespace(params)
+    finite = xp.all(xp.asarray([xp.all(xp.isfinite(leaf)) for leaf in params]))
+    base_min, _ = _eigenvalue_range(xp, xp.stack([params.base_stiffness, params.base_damping]))
+    base_ok = xp.all(base_min > 0.0)
     mixture_min, mixture_max = _eigenvalue_range(
-        jnp.concatenate([params.stiffness, params.damping], axis=0)
+        xp, xp.concatenate([params.stiffness, params.damping], axis=0)
     )
-    mixture_ok = jnp.all(mixture_min >= -rtol * mixture_max)
-    symmetric = _is_symmetric(params.base_stiffness, rtol) & _is_symmetric(params.stiffness, rtol)
-    sharp_ok = jnp.all(params.sharpness > 0.0)
+    mixture_ok = xp.all(mixture_min >= -rtol * mixture_max)
+    symmetric = _is_symmetric(xp, params.base_stiffness, rtol) & _is_symmetric(xp, params.stiffness, rtol)
+    sharp_ok = xp.all(params.sharpness > 0.0)
     return finite & base_ok & mixture_ok & symmetric & sharp_ok

@@ -21,8 +21,8 @@ with `R_e` the elites' mean return and `R_b` the mean return of all samples. Ret
 costs, hence `|R_b|`: with `R_b` as printed in the paper the dof would shrink. Since
 `R_e >= R_b`, no dof ever falls.
 
-Equation numbers follow the paper's source (`paper/stability-guaranteed-rl.tex`), where the
-update law is eq. (7) (REFERENCE.md calls it eq. (8)) and the sampling distribution eq. (8).
+Equation numbers are those of the paper (Khader et al., arXiv:2004.10886), where the update
+law is eq. (7) and the sampling distribution eq. (8); docs/method.md lists them all.
 
 Every function on states is pure and jittable; `jax.jit(jax.vmap(ask))` and
 `jax.jit(jax.vmap(tell))` run independent searches (states, keys, and `SearchParams` such as
@@ -35,10 +35,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 
 from imogic_jax.distributions import entropy_gamma, wishart_entropy, wishart_sample
+from imogic_jax.impedance_design import structured_critical_damping
 from imogic_jax.policy import IMogicParams, is_stable
 from imogic_jax.validation import is_int, is_number, require
 
@@ -46,6 +45,14 @@ from imogic_jax.validation import is_int, is_number, require
 FACTORS = ("base_stiffness", "base_damping", "stiffness", "damping", "sharpness")
 _BLOCK_DIM = 3  # 6-D arm: translation and rotation blocks
 _MAX_DOF_LIMIT = 1e7  # largest dof at which the samplers are tested positive definite
+
+# Defaults of the initialisers and of `make_params` (also those of the training configuration).
+DEFAULT_ATTRACTOR_VARIANCE_FLOOR = 1e-6  # m^2 (rad^2)
+DEFAULT_MAX_DOF = _MAX_DOF_LIMIT
+DEFAULT_INFORMATIVE_DOF = 30.0  # paper, section V-B
+DEFAULT_SHARPNESS_DOF = 20.0  # the authors' value for l_k
+DEFAULT_SHARPNESS = 1.0  # mean of l_k
+DEFAULT_ATTRACTOR_VARIANCE = 1.0  # uninformative: covariance of the attractors, x I
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,7 +101,7 @@ class SearchConfig:
 
     @property
     def block_dim(self) -> int:
-        """d = D / B, the dimension of each Wishart block."""
+        """D = D / B, the dimension of each Wishart block."""
         return self.dim // self.num_blocks
 
 
@@ -110,7 +117,10 @@ class SearchParams(NamedTuple):
 
 
 def make_params(
-    *, beta: float = 1.0, attractor_variance_floor: float = 1e-6, max_dof: float = 1e7
+    *,
+    beta: float = 1.0,
+    attractor_variance_floor: float = DEFAULT_ATTRACTOR_VARIANCE_FLOOR,
+    max_dof: float = DEFAULT_MAX_DOF,
 ) -> SearchParams:
     """Validated `SearchParams` from concrete values.
 
@@ -121,7 +131,7 @@ def make_params(
             16 in the paper). In squared units of s (m^2, rad^2): the default 1e-6 keeps a
             standard deviation of 1 mm (1 mrad) in the directions the elites do not span.
         max_dof: bound on every dof, which otherwise overflows to inf within about 20 iterations
-            on log-shaped rewards (REFERENCE.md section 6). It should exceed the initial dofs;
+            on log-shaped rewards (docs/method.md). It should exceed the initial dofs;
             at most 1e7, the range in which samples are tested positive definite.
 
     Returns:
@@ -153,7 +163,9 @@ class SearchState(NamedTuple):
     stiffness: WishartFactor  # mean (K, B, d, d), dof (K, B)        S_k
     damping: WishartFactor  # mean (K, B, d, d), dof (K, B)          D_k
     sharpness: WishartFactor  # mean (K, 1, 1), dof (K,)             l_k (1-D Wishart = Gamma)
-    count: jax.Array  # ()  number of `tell` calls so far
+    iteration: jax.Array  # ()  number of completed iterations (`tell` calls)
+    best_return: jax.Array  # ()  best single return seen by `tell` (-inf before any finite one)
+    best_params: IMogicParams  # the parameter set that achieved it (the mean before that)
     config: SearchConfig  # static
 
 
@@ -183,66 +195,6 @@ def _as_matrices(name: str, values: jax.Array, num_blocks: int) -> jax.Array:
 def _as_params(name: str, matrices: jax.Array) -> jax.Array:
     """Inverse of `_as_matrices`."""
     return matrices[..., 0, 0] if name == "sharpness" else _assemble_blocks(matrices)
-
-
-def critical_damping(inertia, stiffness) -> np.ndarray:
-    """The damping that critically damps `stiffness` for `inertia`.
-
-    D = 2 M^{1/2} (M^{-1/2} S M^{-1/2})^{1/2} M^{1/2}, the unique SPD D with D M^{-1} D = 4 S
-    (2 sqrt(m s) in 1-D).
-
-    Args:
-        inertia: `(..., D, D)` SPD inertia M.
-        stiffness: `(..., D, D)` SPD stiffness S.
-
-    Returns:
-        `(..., D, D)` float64 SPD damping.
-    """
-    inertia = np.asarray(inertia, np.float64)
-    stiffness = np.asarray(stiffness, np.float64)
-    square = inertia.ndim >= 2 and inertia.shape[-1] == inertia.shape[-2]
-    require(square and inertia.shape == stiffness.shape,
-             "critical_damping shapes", (inertia.shape, stiffness.shape),
-             "two (..., D, D) arrays of one shape")
-    root, inverse_root = _matrix_power(inertia, 0.5), _matrix_power(inertia, -0.5)
-    return 2.0 * root @ _matrix_power(inverse_root @ stiffness @ inverse_root, 0.5) @ root
-
-
-def reaching_stiffness(inertia, duration: float, *, residual: float = 0.01) -> np.ndarray:
-    """The paper's informative base stiffness (section V-B): per axis, the stiffness of a
-    critically damped spring-damper that brings a start at rest to `residual` of its distance
-    from the goal in `duration` seconds of free motion.
-
-    A critically damped axis decays as (1 + w t) exp(-w t); w T solves (1 + w T) exp(-w T) =
-    `residual` (6.64 for 1 %), and k_i = M_ii w^2 with M_ii the diagonal of the inertia.
-
-    Args:
-        inertia: `(D, D)` SPD (task-space) inertia at the start.
-        duration: the episode length T (s), > 0.
-        residual: the fraction of the start distance left at T, in (0, 1).
-
-    Returns:
-        `(D, D)` diagonal float64 stiffness.
-    """
-    require(0.0 < residual < 1.0, "residual", residual, "a number in (0, 1)")
-    require(duration > 0.0, "duration", duration, "a number > 0 (s)")
-    omega_t = scipy.optimize.brentq(lambda x: (1.0 + x) * np.exp(-x) - residual, 1e-9, 100.0)
-    return np.diag(np.diag(np.asarray(inertia, np.float64)) * (omega_t / duration) ** 2)
-
-
-def structured_critical_damping(config: SearchConfig, inertia, stiffness) -> np.ndarray:
-    """`critical_damping` in the structure the search samples: per diagonal block of the
-    inertia when `config.block_diagonal` (translation-rotation coupling of M is dropped), else
-    for the whole matrix. Returns a `(D, D)` float64 SPD damping."""
-    inertia = np.asarray(inertia, np.float64)
-    stiffness = np.asarray(stiffness, np.float64)
-    blocks = (_split_blocks(matrix, config.num_blocks) for matrix in (inertia, stiffness))
-    return scipy.linalg.block_diag(*critical_damping(*blocks))
-
-
-def _matrix_power(matrix: np.ndarray, power: float) -> np.ndarray:
-    eigenvalues, vectors = np.linalg.eigh(0.5 * (matrix + np.swapaxes(matrix, -1, -2)))
-    return (vectors * eigenvalues[..., None, :] ** power) @ np.swapaxes(vectors, -1, -2)
 
 
 def _spd(name: str, value, dim: int, *, allow_scalar: bool) -> np.ndarray:
@@ -292,35 +244,45 @@ def _make_state(
 ) -> SearchState:
     """A state from validated (D, D) means, the matrices' dof and the attractors' (D,) variances."""
     num_blocks, size, num = config.num_blocks, config.block_dim, config.num_components
-    matrix_gamma = entropy_gamma(size, dof)
+    matrix_gamma = _float32(entropy_gamma(size, dof))
 
     def matrix_factor(mean: np.ndarray, batch: tuple[int, ...]) -> WishartFactor:
         return WishartFactor(
-            mean=np.broadcast_to(_split_blocks(mean, num_blocks), (*batch, num_blocks, size, size)),
-            dof=np.full((*batch, num_blocks), dof),
+            mean=_float32(np.broadcast_to(_split_blocks(mean, num_blocks), (*batch, num_blocks, size, size))),
+            dof=_float32(np.full((*batch, num_blocks), dof)),
             gamma=matrix_gamma,
         )
 
-    state = SearchState(
-        attractor_mean=np.zeros(num * config.dim),
-        attractor_cov=np.diag(np.tile(attractor_variances, num)),
-        base_stiffness=matrix_factor(base_stiffness, ()),
-        base_damping=matrix_factor(base_damping, ()),
-        stiffness=matrix_factor(stiffness, (num,)),
-        damping=matrix_factor(damping, (num,)),
-        sharpness=WishartFactor(
-            mean=np.full((num, 1, 1), sharpness),
-            dof=np.full((num,), sharpness_dof),
-            gamma=entropy_gamma(1, sharpness_dof),
+    attractor_mean = _float32(np.zeros(num * config.dim))
+    factors = {
+        "base_stiffness": matrix_factor(base_stiffness, ()),
+        "base_damping": matrix_factor(base_damping, ()),
+        "stiffness": matrix_factor(stiffness, (num,)),
+        "damping": matrix_factor(damping, (num,)),
+        "sharpness": WishartFactor(
+            mean=_float32(np.full((num, 1, 1), sharpness)),
+            dof=_float32(np.full((num,), sharpness_dof)),
+            gamma=_float32(entropy_gamma(1, sharpness_dof)),
         ),
-        count=np.zeros((), np.int32),
+    }
+    return SearchState(
+        attractor_mean=attractor_mean,
+        attractor_cov=_float32(np.diag(np.tile(attractor_variances, num))),
+        base_stiffness=factors["base_stiffness"],
+        base_damping=factors["base_damping"],
+        stiffness=factors["stiffness"],
+        damping=factors["damping"],
+        sharpness=factors["sharpness"],
+        iteration=jnp.zeros((), jnp.int32),
+        best_return=jnp.full((), -jnp.inf, jnp.float32),
+        best_params=_mean_params(config, attractor_mean, factors),
         config=config,
     )
-    # Built in NumPy, converted once: float64 -> float32.
-    def to_jax(leaf):
-        return jnp.asarray(leaf, jnp.float32 if np.issubdtype(leaf.dtype, np.floating) else None)
 
-    return jax.tree.map(to_jax, state)
+
+def _float32(values) -> jax.Array:
+    """Built in NumPy (float64), converted once."""
+    return jnp.asarray(values, jnp.float32)
 
 
 def _check_positive(name: str, value) -> None:
@@ -337,8 +299,8 @@ def init_uninformative(
     *,
     stiffness=1.0,
     damping=1.0,
-    attractor_variance: float = 1.0,
-    sharpness: float = 1.0,
+    attractor_variance: float = DEFAULT_ATTRACTOR_VARIANCE,
+    sharpness: float = DEFAULT_SHARPNESS,
 ) -> SearchState:
     """The uninformative initialisation of the block tasks (paper section V-A).
 
@@ -350,13 +312,13 @@ def init_uninformative(
         config: the search structure.
         stiffness: mean of S0 and of every S_k: a positive scalar (times I) or a (D, D) SPD
             matrix (block-diagonal when `config.block_diagonal`).
-        damping: mean of D0 and of every D_k, as `stiffness`; e.g. `critical_damping(m I, s I)`
+        damping: mean of D0 and of every D_k, as `stiffness`; e.g. `impedance_design.critical_damping(m I, s I)`
             for the authors' block script (base stiffness 10, damping 2 sqrt(m s)).
         attractor_variance: variance of each attractor coordinate, > 0.
         sharpness: mean of every l_k, > 0.
 
     Returns:
-        The initial `SearchState` (count 0).
+        The initial `SearchState` (iteration 0).
     """
     stiffness = _spd("stiffness", stiffness, config.dim, allow_scalar=True)
     damping = _spd("damping", damping, config.dim, allow_scalar=True)
@@ -383,9 +345,9 @@ def init_informative(
     inertia,
     base_stiffness,
     initial_position,
-    dof: float = 30.0,
-    sharpness_dof: float = 20.0,
-    sharpness: float = 1.0,
+    dof: float = DEFAULT_INFORMATIVE_DOF,
+    sharpness_dof: float = DEFAULT_SHARPNESS_DOF,
+    sharpness: float = DEFAULT_SHARPNESS,
 ) -> SearchState:
     """The informative initialisation of the peg task (paper section V-B).
 
@@ -409,7 +371,7 @@ def init_informative(
         sharpness: mean of every l_k, > 0.
 
     Returns:
-        The initial `SearchState` (count 0).
+        The initial `SearchState` (iteration 0).
     """
     inertia = _spd("inertia", inertia, config.dim, allow_scalar=False)
     base_stiffness = _spd("base_stiffness", base_stiffness, config.dim, allow_scalar=False)
@@ -424,7 +386,7 @@ def init_informative(
     _check_positive("sharpness", sharpness)
 
     def critical(stiffness: np.ndarray) -> np.ndarray:
-        return structured_critical_damping(config, inertia, stiffness)
+        return structured_critical_damping(inertia, stiffness, num_blocks=config.num_blocks)
 
     displaced = position != 0
     variances = np.sum(displaced) * position**2
@@ -443,10 +405,13 @@ def init_informative(
 
 
 def check_state(state: SearchState, params: SearchParams) -> None:
-    """Raises ValueError unless `state` (from a file, say) can only yield stable samples: every
-    Wishart/Gamma mean finite and positive definite, every dof finite, above d - 1 and at most
-    `params.max_dof`, the attractors' mean finite and covariance positive semi-definite.
-    Leaves may carry leading batch axes (several searches)."""
+    """Raises ValueError unless `state` (from a file, say) can only yield stable samples.
+
+    Every Wishart/Gamma mean must be finite and positive definite, every dof finite, above d - 1 and at most
+    `params.max_dof`, the attractors' mean finite and covariance positive semi-definite, and the
+    best-so-far parameters stable (eq. (6)). Leaves may carry leading batch axes (several
+    searches).
+    """
     for name in FACTORS:
         factor = getattr(state, name)
         mean, dof = np.asarray(factor.mean, np.float64), np.asarray(factor.dof, np.float64)
@@ -461,6 +426,11 @@ def check_state(state: SearchState, params: SearchParams) -> None:
     require(np.all(np.isfinite(state.attractor_mean)) and np.all(np.isfinite(covariance))
              and (covariance.size == 0 or np.all(np.linalg.eigvalsh(covariance) >= 0)),
              "attractor distribution", "non-finite or indefinite", "a finite mean and a PSD covariance")
+    best = jax.tree.map(lambda leaf: np.asarray(leaf, np.float64), state.best_params)
+    leading = np.shape(state.best_return)
+    for index in np.ndindex(leading):
+        require(bool(is_stable(jax.tree.map(lambda leaf, i=index: leaf[i], best))),
+                f"best_params{list(index) if index else ''}", "violates eq. (6)", "a stable parameter set")
 
 
 def mean_params(state: SearchState) -> IMogicParams:
@@ -472,11 +442,18 @@ def mean_params(state: SearchState) -> IMogicParams:
     Returns:
         `IMogicParams` with the same leading axes.
     """
-    config = state.config
-    attractors = state.attractor_mean
+    return _mean_params(state.config, state.attractor_mean, {name: getattr(state, name) for name in FACTORS})
+
+
+def _mean_params(config: SearchConfig, attractor_mean: jax.Array, factors: dict[str, WishartFactor]) -> IMogicParams:
+    means = {name: _as_params(name, factor.mean) for name, factor in factors.items()}
     return IMogicParams(
-        attractors=attractors.reshape(*attractors.shape[:-1], config.num_components, config.dim),
-        **{name: _as_params(name, getattr(state, name).mean) for name in FACTORS},
+        base_stiffness=means["base_stiffness"],
+        base_damping=means["base_damping"],
+        stiffness=means["stiffness"],
+        damping=means["damping"],
+        attractors=attractor_mean.reshape(*attractor_mean.shape[:-1], config.num_components, config.dim),
+        sharpness=means["sharpness"],
     )
 
 
@@ -560,8 +537,10 @@ def tell(
       gamma_S that of the base stiffness.
     - Attractors: maximum-likelihood mean and covariance of the elites (normalised by the
       number of elites), plus `attractor_variance_floor * I`.
-    - With no finite return the distribution is returned unchanged; `count` still advances
+    - With no finite return the distribution is returned unchanged; `iteration` still advances
       (it counts iterations) and `metrics["update_skipped"]` is True.
+    - Best-so-far: `best_return` and `best_params` take the population's best finite return and
+      its parameter set when it beats `best_return` (as evosax's strategies keep theirs).
 
     Args:
         population: the `IMogicParams` from `ask`, leading axis `(N_s,)`.
@@ -575,8 +554,7 @@ def tell(
         (factor -> entropy summed over components and blocks) of the new state, without the
         per-component factors when K = 0; `attractor_std` (mean of sqrt(diag(cov))) and
         `sharpness_std` (mean Gamma std over k), 0 when K = 0; `num_finite`;
-        `update_skipped`; `stability_violations`, the members of `population` failing
-        `policy.is_stable` (always 0 for populations from `ask`).
+        `update_skipped`.
     """
     config = state.config
     attractor_size = config.num_components * config.dim
@@ -611,17 +589,29 @@ def tell(
         attractor_mean=attractor_mean,
         attractor_cov=covariance
         + params.attractor_variance_floor * jnp.eye(attractor_size, dtype=covariance.dtype),
-        **factors,
+        base_stiffness=factors["base_stiffness"],
+        base_damping=factors["base_damping"],
+        stiffness=factors["stiffness"],
+        damping=factors["damping"],
+        sharpness=factors["sharpness"],
     )
     skipped = num_finite == 0
     new_state = jax.tree.map(lambda old, new: jnp.where(skipped, old, new), state, updated)
-    new_state = new_state._replace(count=state.count + 1)
+    # Best-so-far, as evosax keeps it: the best finite return of any `tell` and its parameters.
+    finite_returns = jnp.where(finite, returns, -jnp.inf)
+    best_index = jnp.argmax(finite_returns)
+    improved = finite_returns[best_index] > state.best_return
+    new_state = new_state._replace(
+        iteration=state.iteration + 1,
+        best_return=jnp.where(improved, finite_returns[best_index], state.best_return),
+        best_params=jax.tree.map(lambda new, old: jnp.where(improved, new[best_index], old),
+                                 population, state.best_params),
+    )
     metrics = {
         "return_mean": jnp.where(skipped, jnp.nan, return_base),
         "return_elite": jnp.where(skipped, jnp.nan, return_elite),
         "num_finite": num_finite,
         "update_skipped": skipped,
-        "stability_violations": config.num_samples - jnp.sum(jax.vmap(is_stable)(population)),
         **_distribution_metrics(new_state),
     }
     return new_state, metrics

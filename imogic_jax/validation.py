@@ -1,5 +1,7 @@
-"""Checks of values where they enter imogic_jax (configs, constructors, files): a failure names
-the value, what it was, and what is allowed."""
+"""Checks of values where they enter imogic_jax (configs, constructors, files).
+
+A failure names the value, what it was, and what is allowed.
+"""
 
 import math
 from collections.abc import Iterable
@@ -8,12 +10,14 @@ from typing import Any
 import numpy as np
 
 
-def require(condition: bool, name: str, value: Any, allowed: str) -> None:
+def require(condition: bool | np.bool_, name: str, value: Any, allowed: str) -> None:
+    """Raises ValueError "NAME = VALUE is not allowed; allowed: ALLOWED" unless `condition`."""
     if not condition:
         raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
 
 
 def is_int(value: Any) -> bool:
+    """An integer (NumPy's too), not a bool."""
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 

@@ -1,5 +1,5 @@
 """i-MOGIC policy: the gradient identity, the potential's shape, stability of a point mass under
-the policy, the stability test of eq. (6), and the NumPy twin."""
+the policy, the stability test of eq. (6), and evaluation on NumPy inputs."""
 
 import functools
 
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from imogic_jax import policy, policy_numpy
+from imogic_jax import policy
 
 
 def random_spd(rng: np.random.Generator, dim: int, low: float, high: float) -> np.ndarray:
@@ -155,17 +155,20 @@ def test_is_stable_accepts_stable_and_rejects_each_violation():
 
 
 @pytest.mark.parametrize("num_components,dim", [(0, 2), (2, 6), (16, 2)])
-def test_numpy_twin_agrees_with_jax(num_components, dim):
+def test_numpy_inputs_evaluate_in_numpy_float64_and_agree_with_jax(num_components, dim):
     rng = np.random.default_rng(5)
     params = random_params(rng, num_components, dim)
-    twin = policy_numpy.to_numpy(params)
+    twin = jax.tree.map(lambda leaf: np.asarray(leaf, np.float64), params)
     inertia = random_spd(rng, dim, 1.0, 3.0)
     for _ in range(50):
         s, sd = rng.normal(size=(2, dim)) * rng.uniform(0.01, 2.0)
         s32, sd32 = jnp.asarray(s, jnp.float32), jnp.asarray(sd, jnp.float32)
         expected = np.asarray(policy.wrench(params, s32, sd32))
-        np.testing.assert_allclose(
-            policy_numpy.wrench(twin, s, sd), expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max()
-        )
+        actual = policy.wrench(twin, s, sd)
+        assert type(actual) is np.ndarray and actual.dtype == np.float64  # no JAX dispatch
+        np.testing.assert_allclose(actual, expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
         expected_v = float(policy.lyapunov(params, s32, sd32, jnp.asarray(inertia, jnp.float32)))
-        np.testing.assert_allclose(policy_numpy.lyapunov(twin, s, sd, inertia), expected_v, rtol=1e-4)
+        actual_v = policy.lyapunov(twin, s, sd, inertia)
+        assert isinstance(actual_v, np.floating)
+        np.testing.assert_allclose(actual_v, expected_v, rtol=1e-4)
+    assert isinstance(policy.is_stable(twin), np.bool_) and bool(policy.is_stable(twin))

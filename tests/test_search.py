@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from imogic_jax import search
+from imogic_jax.impedance_design import critical_damping
 from imogic_jax.policy import is_stable
 
 SMALL = search.SearchConfig(num_components=1, dim=2)  # N_s = 15, N_e = 3
@@ -172,7 +173,7 @@ def test_uninformative_init_matches_the_paper():
     assert float(state.sharpness.gamma) == pytest.approx(2.53, abs=5e-3)
     np.testing.assert_array_equal(state.attractor_mean, np.zeros(2))
     np.testing.assert_allclose(state.attractor_cov, 0.5 * np.eye(2))
-    assert int(state.count) == 0
+    assert int(state.iteration) == 0
 
     arm = search.init_uninformative(ARM)
     assert arm.base_stiffness.mean.shape == (2, 3, 3)
@@ -180,18 +181,6 @@ def test_uninformative_init_matches_the_paper():
     np.testing.assert_array_equal(arm.stiffness.dof, np.full((2, 2), 4.0))  # 3 + 1 per block
     assert float(arm.stiffness.gamma) == pytest.approx(0.41, abs=5e-3)
     assert arm.attractor_cov.shape == (12, 12)
-
-
-def test_critical_damping():
-    assert search.critical_damping([[2.0]], [[50.0]])[0, 0] == pytest.approx(2 * np.sqrt(100.0))
-    rng = np.random.default_rng(0)
-    a, b = rng.normal(size=(2, 4, 4))
-    inertia, stiffness = a @ a.T + np.eye(4), b @ b.T + np.eye(4)
-    damping = search.critical_damping(inertia, stiffness)
-    np.testing.assert_allclose(damping, damping.T, atol=1e-10)
-    np.testing.assert_allclose(damping @ np.linalg.solve(inertia, damping), 4 * stiffness,
-                               rtol=1e-8)
-    assert np.all(np.linalg.eigvalsh(damping) > 0)
 
 
 def test_informative_init_matches_the_paper():
@@ -220,8 +209,7 @@ def test_informative_init_of_the_arm_is_block_critical_and_handles_zero_coordina
     assert not np.any(damping[:3, 3:]) and not np.any(damping[3:, :3])
     for block in (slice(0, 3), slice(3, 6)):
         np.testing.assert_allclose(
-            damping[block, block], search.critical_damping(inertia[block, block],
-                                                           stiffness[block, block]), rtol=1e-5)
+            damping[block, block], critical_damping(inertia[block, block], stiffness[block, block]), rtol=1e-5)
     covariance = np.asarray(state.attractor_cov, np.float64)
     for k in range(2):  # each attractor: one Mahalanobis unit from the goal
         block = covariance[6 * k:6 * k + 6, 6 * k:6 * k + 6]
@@ -299,7 +287,7 @@ def test_block_diagonal_samples_have_no_coupling_and_tell_keeps_the_blocks():
     returns = -jnp.sum(population.base_stiffness**2, axis=(1, 2))
     new_state, metrics = tell(population, returns, state, PARAMS)
     assert new_state.stiffness.dof.shape == (2, 2)
-    assert int(metrics["stability_violations"]) == 0
+    assert bool(jnp.all(jax.vmap(is_stable)(population)))
     assert np.all(np.asarray(new_state.base_stiffness.dof) > 30.0)
 
 
@@ -327,8 +315,11 @@ def test_tell_improves_the_return_and_grows_every_dof_monotonically(beta_run):
         assert np.all(dofs[-1] > 5 * dofs[0]), name
     metrics = history[-1][3]
     assert not np.any(metrics["update_skipped"])
-    assert np.all(metrics["stability_violations"] == 0)
     assert np.all(metrics["return_elite"] >= metrics["return_mean"])
+    # Best-so-far is the best return of any iteration, and its parameters achieved it.
+    best = np.max([np.max(returns, axis=-1) for _, returns, _, _ in history], axis=0)
+    np.testing.assert_array_equal(history[-1][2].best_return, best)
+    np.testing.assert_allclose(synthetic_return(history[-1][2].best_params), best, rtol=1e-6)
     final = search.mean_params(history[-1][2])
     assert np.all(np.asarray(synthetic_return(final)) > float(synthetic_return(
         search.mean_params(small_state()))) + 1.0)
@@ -421,8 +412,8 @@ def test_all_non_finite_returns_leave_the_state_unchanged(small_population):
     returns = np.full(15, np.nan)
     returns[3] = np.inf
     new_state, metrics = tell(small_population, float32(returns), state, PARAMS)
-    jax.tree.map(np.testing.assert_array_equal, new_state._replace(count=state.count), state)
-    assert int(new_state.count) == 1
+    jax.tree.map(np.testing.assert_array_equal, new_state._replace(iteration=state.iteration), state)
+    assert int(new_state.iteration) == 1
     assert bool(metrics["update_skipped"]) and int(metrics["num_finite"]) == 0
     assert np.isnan(metrics["return_mean"]) and np.isnan(metrics["return_elite"])
 

@@ -1,4 +1,6 @@
 # @package _global_
+defaults:
+  - /reward@task.reward: peg
 # 7-DOF peg-in-hole of Khader et al., section V-B; the paper's settings.
 K: 2
 beta: 10.0
@@ -8,13 +10,5 @@ init: informative
 # diag(110, 48, 74) N/m; the authors' YuMi gave them 200 I. RESULTS.md compares 100-400 I.
 init_stiffness: null
 init_rotation_stiffness: 20.0   # N m/rad; the authors used 4 (RESULTS.md: with 4 no seed succeeds here)
-# Reward weights: the authors' (imogic_jax.tasks.peg.PegReward).
 task:
   name: peg_in_hole
-  reward:
-    quadratic: 1.0
-    log: 2.0
-    log_offset: 1.0e-5
-    velocity: 0.1
-    force: 0.01
-    final_multiplier: 20.0

@@ -5,12 +5,14 @@
 
 `rollout(task, params, initial_qpos)` runs a population (P) from several starts (E) as one
 flat batch of P * E, population-major. Both engines share the per-step computation
-(`step.control_step`) and the summary (`summary.summarize`).
+(`step.control_step`) and the summary (`summary.summarize_records`). Importing this package
+does not import MJX; building an MJX rollout does.
 """
 
-from imogic_jax.rollout.engines import BACKENDS, RolloutFn, make_rollout, resolve_backend, rollout
+from imogic_jax.rollout.backends import BACKENDS, resolve_backend
+from imogic_jax.rollout.engines import RolloutFn, make_rollout, rollout
 from imogic_jax.rollout.step import StepRecord, control_step
-from imogic_jax.rollout.summary import Rollouts, StabilityReport, stability_report, summarize
+from imogic_jax.rollout.summary import Rollouts, StabilityReport, stability_report, summarize_records
 
 __all__ = [
     "BACKENDS",
@@ -23,5 +25,5 @@ __all__ = [
     "resolve_backend",
     "rollout",
     "stability_report",
-    "summarize",
+    "summarize_records",
 ]

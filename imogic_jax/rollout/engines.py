@@ -1,51 +1,32 @@
 """Choosing a rollout engine, and checking what enters it."""
 
 import functools
+from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from imogic_jax.policy import IMogicParams
-from imogic_jax.rollout.mjx_engine import MjxRollout
-from imogic_jax.rollout.native_engine import NativeRollout
+from imogic_jax.rollout.backends import resolve_backend
 from imogic_jax.rollout.summary import Rollouts
 from imogic_jax.tasks.base import Task
 
-BACKENDS = ("auto", "mjx", "native")
 
+class Engine(Protocol):
+    """What `MjxRollout` and `NativeRollout` are to `RolloutFn`."""
 
-def resolve_backend(backend: str) -> str:
-    """`auto` is `native` when JAX runs on the CPU and `mjx` on an accelerator.
+    num_rollouts: int
 
-    On the CPU the C engine is much faster than MJX: on the 2-core development machine, for
-    block Task 1 with contact-rich policies, 8e4 against 5e3 physics steps/s for 15 rollouts
-    and 2.4e5 against 4e3 for 128 (REFERENCE.md, section 5, has earlier figures). MJX pays off
-    on an accelerator with many rollouts at once.
-    """
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown rollout backend {backend!r}; choose one of {BACKENDS}")
-    if backend == "auto":
-        return "native" if jax.default_backend() == "cpu" else "mjx"
-    return backend
+    def __call__(self, params: IMogicParams, initial_qpos: Any) -> Rollouts:
+        """Rolls out validated inputs."""
+        ...
 
 
 def _positive_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
-
-
-def _param_shapes(leading: tuple[int, ...], num_components: int, dim: int) -> IMogicParams:
-    k, d = num_components, dim
-    return IMogicParams(
-        base_stiffness=(*leading, d, d),
-        base_damping=(*leading, d, d),
-        stiffness=(*leading, k, d, d),
-        damping=(*leading, k, d, d),
-        attractors=(*leading, k, d),
-        sharpness=(*leading, k),
-    )
 
 
 def check_params(params: IMogicParams, *, dim: int, leading: tuple[int, ...], axes: str) -> None:
@@ -59,7 +40,7 @@ def check_params(params: IMogicParams, *, dim: int, leading: tuple[int, ...], ax
     sharpness = np.shape(params.sharpness)
     if len(sharpness) != len(leading) + 1:
         raise ValueError(f"params.sharpness has shape {sharpness}; expected ({axes}, K)")
-    expected = _param_shapes(leading, sharpness[-1], dim)
+    expected = IMogicParams.shapes(sharpness[-1], dim, leading)
     wrong = [
         f"params.{name} has shape {np.shape(leaf)}, expected {shape}"
         for name, leaf, shape in zip(IMogicParams._fields, params, expected, strict=True)
@@ -90,21 +71,24 @@ def check_initial_qpos(task: Task, initial_qpos, *, num: int, axis: str) -> np.n
 
 
 class RolloutFn:
-    """A built rollout, `(params, initial_qpos) -> Rollouts`: checks its inputs, then runs its
-    engine (`MjxRollout` or `NativeRollout`) on them."""
+    """A built rollout, `(params, initial_qpos) -> Rollouts`.
 
-    def __init__(self, task: Task, engine: MjxRollout | NativeRollout, backend: str):
+    It checks its inputs, then runs its engine (`MjxRollout` or `NativeRollout`) on them.
+    """
+
+    def __init__(self, task: Task, engine: Engine):
         self.task = task
         self.engine = engine
-        self.backend = backend
         self.num_rollouts = engine.num_rollouts
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:
+        """Rolls out `params` (leaves (num_rollouts, ...)) from `initial_qpos` (num_rollouts, nq)."""
         check_params(params, dim=self.task.dim, leading=(self.num_rollouts,), axes="num_rollouts")
         qpos = check_initial_qpos(
             self.task, initial_qpos, num=self.num_rollouts, axis="num_rollouts"
         )
-        return self.engine(params, qpos)
+        dtype = jnp.zeros(()).dtype  # JAX's default float: float32 unless x64 is on
+        return self.engine(jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), params), qpos)
 
 
 def make_rollout(
@@ -144,9 +128,17 @@ def make_rollout(
 
 @functools.lru_cache(maxsize=32)
 def _build(task: Task, backend: str, num_rollouts: int, decimation: int, horizon: int):
-    engine_type = MjxRollout if backend == "mjx" else NativeRollout
-    engine = engine_type(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation)
-    return RolloutFn(task, engine, backend)
+    # Each engine's module is imported only when it is built: MJX is slow to import.
+    engine: Engine
+    if backend == "mjx":
+        from imogic_jax.rollout.mjx_engine import MjxRollout
+
+        engine = MjxRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation)
+    else:
+        from imogic_jax.rollout.native_engine import NativeRollout
+
+        engine = NativeRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation)
+    return RolloutFn(task, engine)
 
 
 def _repeat(leaf, repeats: int):
@@ -170,15 +162,15 @@ def rollout(
       task: the task.
       params: P parameter sets, leaves (P, D, D), (P, K, D, D), (P, K, D), (P, K).
       initial_qpos: (E, nq) start configurations.
-      backend, decimation, horizon: as for `make_rollout`.
+      backend: as for `make_rollout`.
+      decimation: as for `make_rollout`.
+      horizon: as for `make_rollout`.
 
     Returns:
       Rollouts with leading axis P * E, population-major: index p * E + e is parameter set p
       from initial state e (`.reshape(P, E, ...)` recovers the two axes).
     """
-    if not isinstance(params, IMogicParams):
-        raise TypeError(f"params must be an IMogicParams, got {type(params).__name__}")
-    population = np.shape(params.sharpness)[:1]
+    population = np.shape(getattr(params, "sharpness", ()))[:1]
     check_params(params, dim=task.dim, leading=population, axes="P")
     qpos = np.asarray(initial_qpos, dtype=np.float64)
     if qpos.ndim != 2:

@@ -1,8 +1,8 @@
 """The MJX engine: the whole batch of rollouts as one jitted program.
 
-`jit(summarize . vmap(rollout))`, where one rollout is a `lax.scan` over control steps with a
+`jit(summarize_records . vmap(rollout))`, where one rollout is a `lax.scan` over control steps with a
 `lax.fori_loop` over physics substeps (`mjx.step`) inside. One flat batch axis only: nested
-vmaps over contact-rich MJX have failed before (REFERENCE.md, section 4). Runs in JAX's default
+vmaps (population x episodes) over contact-rich MJX have failed before. Runs in JAX's default
 precision (float32 unless x64 is enabled), on CPU or an accelerator.
 """
 
@@ -12,10 +12,34 @@ from jax import lax
 from mujoco import mjx
 
 from imogic_jax.policy import IMogicParams
-from imogic_jax.rollout.readings import readings_from_mjx
 from imogic_jax.rollout.step import StepRecord, control_step
-from imogic_jax.rollout.summary import Rollouts, summarize
-from imogic_jax.tasks.base import Task
+from imogic_jax.rollout.summary import Rollouts, summarize_records
+from imogic_jax.tasks.base import Readings, Task
+
+
+def readings_from_mjx(model: mjx.Model, data: mjx.Data, site_id: int, body_id: int) -> Readings:
+    """Readings of one MJX simulation at its current state (jittable, vmappable).
+
+    `mjx.step` computes derived quantities before integrating, so they lag the state by one
+    physics step; the kinematics, inertia and bias forces are recomputed here.
+    """
+    data = mjx.kinematics(model, data)
+    data = mjx.com_pos(model, data)
+    data = mjx.crb(model, data)
+    data = mjx.com_vel(model, data)
+    data = mjx.rne(model, data)
+    site_pos = data.site_xpos[site_id]
+    jacp, jacr = mjx.jac(model, data, site_pos, jnp.asarray(body_id))
+    return Readings(
+        qpos=data.qpos,
+        qvel=data.qvel,
+        site_pos=site_pos,
+        site_rot=data.site_xmat[site_id].reshape(3, 3),
+        jacp=jacp.T,
+        jacr=jacr.T,
+        mass_matrix=mjx.full_m(model, data),
+        bias=data.qfrc_bias,
+    )
 
 
 class MjxRollout:
@@ -42,7 +66,7 @@ class MjxRollout:
                 ctrl, wrench, record = evaluate(data, previous_wrench, is_final)
                 alive = alive & record.healthy
                 # As MuJoCo's C engine does, a diverged simulation restarts from a finite state
-                # (its records stay unhealthy in `summarize`), so that NaNs do not keep the
+                # (its records stay unhealthy in `summarize_records`), so that NaNs do not keep the
                 # constraint solver at its iteration limit for the whole batch.
                 data = jax.tree.map(lambda x, y: jnp.where(alive, x, y), data, start)
                 data = data.replace(ctrl=jnp.where(alive, ctrl, 0.0))
@@ -58,11 +82,10 @@ class MjxRollout:
             return records
 
         def batch(params: IMogicParams, initial_qpos: jax.Array) -> Rollouts:
-            return summarize(jax.vmap(one)(params, initial_qpos), decimation=decimation)
+            return summarize_records(jax.vmap(one)(params, initial_qpos), decimation=decimation)
 
         self.compiled = jax.jit(batch)
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:
-        dtype = jnp.zeros(()).dtype  # JAX's default float: float32 unless x64 is on
-        params = jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), params)
-        return self.compiled(params, jnp.asarray(initial_qpos, dtype))
+        """Rolls out `params` (JAX's default float) from `initial_qpos` (num_rollouts, nq)."""
+        return self.compiled(params, jnp.asarray(initial_qpos, params.base_stiffness.dtype))

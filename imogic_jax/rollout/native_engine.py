@@ -16,7 +16,7 @@ exposes each simulation's warning counters (`batch.warning`, (nsim, mjNWARNING, 
 the count), and raises `mujoco.batch.SimulationError` (with the failing `ids`) when MuJoCo
 raised an error in some simulations, which then keep their pre-call state. A simulation whose
 warning counters rose during a control step, or that raised, is diverged from the state that
-step led to on: it is no longer stepped and its records are marked unhealthy, so `summarize`
+step led to on: it is no longer stepped and its records are marked unhealthy, so `summarize_records`
 flags it. This is the criterion `Batch.rollout` itself applies ("a simulation whose warning
 counters rise stops stepping").
 """
@@ -33,7 +33,7 @@ import numpy as np
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.readings import BatchReader
 from imogic_jax.rollout.step import StepRecord, control_step
-from imogic_jax.rollout.summary import Rollouts, summarize
+from imogic_jax.rollout.summary import Rollouts, summarize_records
 from imogic_jax.tasks.base import Task
 
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL
@@ -76,7 +76,7 @@ class NativeRollout:
 
         self.compiled_step = jax.jit(step, donate_argnums=5)
         self._empty_records = jax.jit(empty_records)
-        self.compiled_summary = jax.jit(functools.partial(summarize, decimation=decimation))
+        self.compiled_summary = jax.jit(functools.partial(summarize_records, decimation=decimation))
 
     def _advance(self, alive: np.ndarray, warnings: np.ndarray) -> np.ndarray:
         """Steps the alive simulations one control step; returns which are still alive."""
@@ -90,9 +90,9 @@ class NativeRollout:
         return alive & ~warned & ~failed
 
     def __call__(self, params: IMogicParams, initial_qpos: np.ndarray) -> Rollouts:
+        """Rolls out `params` (JAX's default float) from `initial_qpos` (num_rollouts, nq)."""
         batch = self._batch
-        dtype = jnp.zeros(()).dtype  # JAX's default float: float32 unless x64 is on
-        params = jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), params)
+        dtype = params.base_stiffness.dtype
         batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
         self._qpos[:] = initial_qpos
         batch.forward(stage=_STAGE_VEL)

@@ -1,40 +1,15 @@
-"""`Readings` from each simulator: one MjData, a native `mujoco.batch.Batch`, or MJX.
+"""`Readings` of every simulation of a native `mujoco.batch.Batch`, at once.
 
-Every reader returns the quantities at the *current* state (positions and velocities after the
-last physics step), so that a task sees the same numbers whichever engine stepped it.
+The reader returns the quantities at the *current* state (positions and velocities after the
+last physics step), the same numbers `tasks.base.readings_from_mjdata` reads from one MjData
+and the MJX engine from its data, so that a task sees them whichever engine stepped it.
 """
 
-import jax
-import jax.numpy as jnp
 import mujoco
 import mujoco.batch
 import numpy as np
-from mujoco import mjx
 
 from imogic_jax.tasks.base import Readings
-
-
-def readings_from_mjdata(
-    model: mujoco.MjModel, data: mujoco.MjData, site_id: int, body_id: int
-) -> Readings:
-    """Readings of one simulation; runs the position and velocity stages on `data` first."""
-    mujoco.mj_fwdPosition(model, data)
-    mujoco.mj_fwdVelocity(model, data)
-    jacp = np.zeros((3, model.nv))
-    jacr = np.zeros((3, model.nv))
-    mujoco.mj_jacSite(model, data, jacp, jacr, site_id)
-    mass_matrix = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, mass_matrix)
-    return Readings(
-        qpos=data.qpos.copy(),
-        qvel=data.qvel.copy(),
-        site_pos=data.site_xpos[site_id].copy(),
-        site_rot=data.site_xmat[site_id].reshape(3, 3).copy(),
-        jacp=jacp,
-        jacr=jacr,
-        mass_matrix=mass_matrix,
-        bias=data.qfrc_bias.copy(),
-    )
 
 
 def _dense_mass_index(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -73,9 +48,7 @@ class BatchReader:
     them, which avoids the second kinematics pass of `Batch.jac`.
     """
 
-    def __init__(
-        self, model: mujoco.MjModel, batch: mujoco.batch.Batch, site_id: int, body_id: int
-    ):
+    def __init__(self, model: mujoco.MjModel, batch: mujoco.batch.Batch, site_id: int, body_id: int):
         self._batch = batch
         self._site_id = site_id
         self._root_id = model.body_rootid[body_id]
@@ -90,6 +63,7 @@ class BatchReader:
         }
 
     def __call__(self) -> Readings:
+        """The readings of every simulation at the Batch's current state."""
         fields = self._fields
         nsim, nv = self._batch.nsim, self._nv
         site_pos = fields["site_xpos"][:, self._site_id].copy()
@@ -116,32 +90,3 @@ class BatchReader:
             mass_matrix=mass_matrix,
             bias=fields["qfrc_bias"].copy(),
         )
-
-
-def readings_from_mjx(model: mjx.Model, data: mjx.Data, site_id: int, body_id: int) -> Readings:
-    """Readings of one MJX simulation at its current state (jittable, vmappable).
-
-    `mjx.step` computes derived quantities before integrating, so they lag the state by one
-    physics step; the kinematics, inertia and bias forces are recomputed here.
-    """
-    data = mjx.kinematics(model, data)
-    data = mjx.com_pos(model, data)
-    data = mjx.crb(model, data)
-    data = mjx.com_vel(model, data)
-    data = mjx.rne(model, data)
-    site_pos = data.site_xpos[site_id]
-    jacp, jacr = mjx.jac(model, data, site_pos, jnp.asarray(body_id))
-    return Readings(
-        qpos=data.qpos,
-        qvel=data.qvel,
-        site_pos=site_pos,
-        site_rot=data.site_xmat[site_id].reshape(3, 3),
-        jacp=jacp.T,
-        jacr=jacr.T,
-        mass_matrix=mjx.full_m(model, data),
-        bias=data.qfrc_bias,
-    )
-
-
-def as_jax(readings: Readings) -> Readings:
-    return jax.tree.map(jnp.asarray, readings)

@@ -9,16 +9,16 @@ applied, `r_t = task.reward_terms(observation_{t+1}, u_t, is_final=(t == T - 1))
 reward is thus evaluated at the state after the last control step, where success and the
 position error are judged too. An engine evaluates `control_step` at every state
 t = 0, ..., T, passing the previous wrench; the record at t = 0 carries no reward (nothing led
-there), and `summarize` drops it.
+there), and `summarize_records` drops it.
 """
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import mujoco
 
 from imogic_jax import policy
+from imogic_jax.arrays import Array
 from imogic_jax.policy import IMogicParams
 from imogic_jax.tasks.base import Readings, Task
 
@@ -26,18 +26,18 @@ from imogic_jax.tasks.base import Readings, Task
 class StepRecord(NamedTuple):
     """What one simulation contributes at one state; engines stack these to (B, T+1, ...)."""
 
-    qpos: jax.Array  # (nq,)
-    s: jax.Array  # (D,)
-    sd: jax.Array  # (D,)
-    lyapunov: jax.Array  # ()        V(s, sd) of eq. (4) with the task-space inertia
-    force: jax.Array  # ()           |u| of the wrench commanded at this state
-    reward_terms: dict[str, jax.Array]  # name -> (): terms of the step that led here
-    success: jax.Array  # ()         bool, task.success at this state
-    position_error: jax.Array  # ()
-    healthy: jax.Array  # ()         bool: state, controls and V finite and within mjMAXVAL
+    qpos: Array  # (nq,)
+    s: Array  # (D,)
+    sd: Array  # (D,)
+    lyapunov: Array  # ()        V(s, sd) of eq. (4) with the task-space inertia
+    force: Array  # ()           |u| of the wrench commanded at this state
+    reward_terms: dict[str, Array]  # name -> (): terms of the step that led here
+    success: Array  # ()         bool, task.success at this state
+    position_error: Array  # ()
+    healthy: Array  # ()         bool: state, controls and V finite and within mjMAXVAL
 
 
-def _within_bounds(x: jax.Array) -> jax.Array:
+def _within_bounds(x: Array) -> Array:
     # MuJoCo's C engine treats |x| > mjMAXVAL as divergence (mj_checkPos, mj_checkVel and the
     # control check); applying the same bound here makes both engines flag the same rollouts.
     return jnp.all(jnp.abs(x) <= mujoco.mjMAXVAL)
@@ -47,9 +47,9 @@ def control_step(
     task: Task,
     params: IMogicParams,
     readings: Readings,
-    previous_wrench: jax.Array,
-    is_final: jax.Array,
-) -> tuple[jax.Array, jax.Array, StepRecord]:
+    previous_wrench: Array,
+    is_final: Array,
+) -> tuple[Array, Array, StepRecord]:
     """One simulation at one control step: policy, controls, reward, V and health.
 
     Args:

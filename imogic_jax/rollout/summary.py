@@ -2,10 +2,10 @@
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from imogic_jax.arrays import Array
 from imogic_jax.rollout.step import StepRecord
 
 
@@ -19,26 +19,26 @@ class Rollouts(NamedTuple):
     `qpos` and `lyapunov` from the first unhealthy state on; the other rollouts are unaffected.
     """
 
-    total_return: jax.Array  # (B,)       sum over the T control steps of the reward
-    success: jax.Array  # (B,)            bool, task.success after the last control step
-    final_error: jax.Array  # (B,)        task.position_error after the last control step
-    reward_terms: dict[str, jax.Array]  # name -> (B,), each term summed over the T steps
-    qpos: jax.Array  # (B, T', nq)        joint positions at t = 0, d, 2d, ... <= T, where
-    s: jax.Array  # (B, T', D)            d = decimation and T' = ceil((T + 1) / d)
-    sd: jax.Array  # (B, T', D)
-    lyapunov: jax.Array  # (B, T + 1)     V at every control step and after the last one
-    energy_increase_max: jax.Array  # (B,)  max_t (V_t - V_0), >= 0
-    energy_step_max: jax.Array  # (B,)    max_t (V_{t+1} - V_t)
-    force_max: jax.Array  # (B,)          max_t |u_t| over the T applied wrenches
-    diverged: jax.Array  # (B,)           bool
+    total_return: Array  # (B,)       sum over the T control steps of the reward
+    success: Array  # (B,)            bool, task.success after the last control step
+    final_error: Array  # (B,)        task.position_error after the last control step
+    reward_terms: dict[str, Array]  # name -> (B,), each term summed over the T steps
+    qpos: Array  # (B, T', nq)        joint positions at t = 0, d, 2d, ... <= T, where
+    s: Array  # (B, T', D)            d = decimation and T' = ceil((T + 1) / d)
+    sd: Array  # (B, T', D)
+    lyapunov: Array  # (B, T + 1)     V at every control step and after the last one
+    energy_increase_max: Array  # (B,)  max_t (V_t - V_0), >= 0
+    energy_step_max: Array  # (B,)    max_t (V_{t+1} - V_t)
+    force_max: Array  # (B,)          max_t |u_t| over the T applied wrenches
+    diverged: Array  # (B,)           bool
 
 
-def summarize(records: StepRecord, *, decimation: int) -> Rollouts:
+def summarize_records(records: StepRecord, *, decimation: int) -> Rollouts:
     """Builds `Rollouts` from the records of states t = 0..T, leaves (B, T + 1, ...)."""
     alive = jnp.cumprod(records.healthy, axis=1).astype(bool)  # (B, T + 1)
     diverged = ~alive[:, -1]
 
-    def worst(values: jax.Array, value: float) -> jax.Array:
+    def worst(values: Array, value: float) -> Array:
         return jnp.where(diverged, value, values)
 
     # The record at t holds the reward of control step t - 1; t = 0 has none (see step.py).
@@ -47,7 +47,7 @@ def summarize(records: StepRecord, *, decimation: int) -> Rollouts:
     lyapunov = jnp.where(alive, records.lyapunov, jnp.nan)
     trajectory_mask = alive[:, ::decimation, None]
 
-    def trajectory(values: jax.Array) -> jax.Array:
+    def trajectory(values: Array) -> Array:
         return jnp.where(trajectory_mask, values[:, ::decimation], jnp.nan)
 
     return Rollouts(
@@ -78,8 +78,8 @@ class StabilityReport(NamedTuple):
 def stability_report(rollouts: Rollouts, *, tolerance: float | np.ndarray) -> StabilityReport:
     """Counts the rollouts in which V rose above its initial value by more than `tolerance`.
 
-    With a stable policy in a passive environment V never exceeds V_0 (section 1 of
-    REFERENCE.md); integration and contact-solver error make it rise slightly, which
+    With a stable policy in a passive environment V never exceeds V_0 (docs/method.md);
+    integration and contact-solver error make it rise slightly, which
     `tolerance` (same unit as V, J for the block; a scalar or one per rollout, (B,)) absorbs.
     Diverged rollouts are counted apart and left out of the other two figures; -inf when every
     rollout diverged.

@@ -1,37 +1,85 @@
-"""The tasks of imogic_jax, by name: the paper's three 2-D block insertions and the 7-DOF
-peg-in-hole."""
+"""The tasks of imogic_jax, by name: the paper's 2-D block insertions and 7-DOF peg-in-hole.
 
-import dataclasses
-from collections.abc import Mapping
+`make_task(name, **options)` builds one; `TASK_NAMES` lists the registry.
+"""
+
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing
+from imogic_jax.tasks.rewards import RewardWeights
 from imogic_jax.validation import reject_unknown
 
-TASK_NAMES = ("block_task1", "block_task2", "block_task3", "peg_in_hole")
+
+def _block(variant: int) -> Callable[..., Task]:
+    def build(**options) -> Task:
+        from imogic_jax.tasks.block import BlockInsertion
+
+        return BlockInsertion(variant, **options)
+
+    return build
 
 
-def _with_reward(options: Mapping[str, Any], reward_class: type) -> dict[str, Any]:
-    """Options with a `reward` mapping (as from a config file) turned into `reward_class`."""
+def _peg(**options) -> Task:
+    from imogic_jax.tasks.peg import PegInHole
+
+    return PegInHole(**options)
+
+
+def _block_reward() -> type[RewardWeights]:
+    from imogic_jax.tasks.block import BlockReward
+
+    return BlockReward
+
+
+def _peg_reward() -> type[RewardWeights]:
+    from imogic_jax.tasks.peg import PegReward
+
+    return PegReward
+
+
+# Name -> (constructor, its reward weights' class); each imports its module only when called.
+_TASKS: dict[str, tuple[Callable[..., Task], Callable[[], type[RewardWeights]]]] = {
+    "block_task1": (_block(1), _block_reward),
+    "block_task2": (_block(2), _block_reward),
+    "block_task3": (_block(3), _block_reward),
+    "peg_in_hole": (_peg, _peg_reward),
+}
+TASK_NAMES = tuple(_TASKS)
+
+
+def _check_name(name: str) -> None:
+    if name not in _TASKS:
+        raise ValueError(f"unknown task {name!r}; the tasks are {', '.join(TASK_NAMES)}")
+
+
+def task_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The constructor options of task `name`, a `reward` mapping made its validated weights.
+
+    Raises ValueError naming an unknown or bad weight (as from a config file).
+    """
+    _check_name(name)
     options = dict(options)
     weights = options.get("reward")
     if isinstance(weights, Mapping):
-        reject_unknown(weights, (field.name for field in dataclasses.fields(reward_class)), "reward weight")
+        reward_class = _TASKS[name][1]()
+        reject_unknown(weights, reward_class.names(), "reward weight")
         options["reward"] = reward_class(**weights)
     return options
 
 
 def make_task(name: str, **options) -> Task:
-    """Builds the task called `name`; `options` go to its constructor (reward weights, ...)."""
-    if name.startswith("block_task") and name in TASK_NAMES:
-        from imogic_jax.tasks.block import BlockInsertion, BlockReward
+    """Builds the task called `name` (one of `TASK_NAMES`); `options` go to its constructor.
 
-        return BlockInsertion(variant=int(name.removeprefix("block_task")), **_with_reward(options, BlockReward))
-    if name == "peg_in_hole":
-        from imogic_jax.tasks.peg import PegInHole, PegReward
+    Args:
+        name: the task's name.
+        **options: constructor options, e.g. `reward` (a mapping of weights or a
+            `RewardWeights`).
 
-        return PegInHole(**_with_reward(options, PegReward))
-    raise ValueError(f"unknown task {name!r}; the tasks are {', '.join(TASK_NAMES)}")
+    Returns:
+        The task.
+    """
+    return _TASKS[name][0](**task_options(name, options))
 
 
-__all__ = ["TASK_NAMES", "Observation", "Readings", "Task", "Timing", "make_task"]
+__all__ = ["TASK_NAMES", "Observation", "Readings", "RewardWeights", "Task", "Timing", "make_task", "task_options"]

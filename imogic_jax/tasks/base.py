@@ -1,5 +1,6 @@
-"""What a task is to imogic_jax: a MuJoCo model, a goal frame, and pure JAX maps between the
-simulator's quantities and the policy's state and force.
+"""What a task is to imogic_jax: a MuJoCo model, a goal frame and pure JAX maps.
+
+The maps go between the simulator's quantities and the policy's state and force.
 
 Both rollout engines (MJX and native `mujoco.batch`) read the same `Readings` from their
 simulators and call the same task functions on them, so a result never depends on how the
@@ -11,29 +12,32 @@ import dataclasses
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
+
+from imogic_jax.arrays import Array
 
 
 class Readings(NamedTuple):
     """Simulator quantities a task reads at a control step, for one simulation."""
 
-    qpos: jax.Array  # (nq,)
-    qvel: jax.Array  # (nv,)
-    site_pos: jax.Array  # (3,)      world position of the task's control site
-    site_rot: jax.Array  # (3, 3)    world orientation of the control site (columns: site axes)
-    jacp: jax.Array  # (3, nv)       translational Jacobian of the control site
-    jacr: jax.Array  # (3, nv)       rotational Jacobian of the control site
-    mass_matrix: jax.Array  # (nv, nv) joint-space inertia M(q)
-    bias: jax.Array  # (nv,)         qfrc_bias: Coriolis, centrifugal and gravity forces
+    qpos: Array  # (nq,)
+    qvel: Array  # (nv,)
+    site_pos: Array  # (3,)      world position of the task's control site
+    site_rot: Array  # (3, 3)    world orientation of the control site (columns: site axes)
+    jacp: Array  # (3, nv)       translational Jacobian of the control site
+    jacr: Array  # (3, nv)       rotational Jacobian of the control site
+    mass_matrix: Array  # (nv, nv) joint-space inertia M(q)
+    bias: Array  # (nv,)         qfrc_bias: Coriolis, centrifugal and gravity forces
 
 
 class Observation(NamedTuple):
     """The policy's view of one simulation: the goal is the origin of `s`."""
 
-    s: jax.Array  # (D,)        position (and XYZ Euler angles) relative to the goal frame
-    sd: jax.Array  # (D,)       time derivative of s
-    inertia: jax.Array  # (D, D) task-space inertia, for the Lyapunov function V
+    s: Array  # (D,)        position (and XYZ Euler angles) relative to the goal frame
+    sd: Array  # (D,)       time derivative of s
+    inertia: Array  # (D, D) task-space inertia, for the Lyapunov function V
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,12 +50,44 @@ class Timing:
 
     @property
     def duration(self) -> float:
+        """The episode length (s)."""
         return self.control_dt * self.horizon
 
 
+Wall = tuple[np.ndarray, np.ndarray]  # (centre (2,), half-size (2,)) of a box, in goal coordinates s
+
+
+def readings_from_mjdata(model: mujoco.MjModel, data: mujoco.MjData, site_id: int) -> Readings:
+    """Readings (NumPy, float64) of one simulation; runs the position and velocity stages first."""
+    mujoco.mj_fwdPosition(model, data)
+    mujoco.mj_fwdVelocity(model, data)
+    jacp = np.zeros((3, model.nv))
+    jacr = np.zeros((3, model.nv))
+    mujoco.mj_jacSite(model, data, jacp, jacr, site_id)
+    mass_matrix = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass_matrix)
+    return Readings(
+        qpos=data.qpos.copy(),
+        qvel=data.qvel.copy(),
+        site_pos=data.site_xpos[site_id].copy(),
+        site_rot=data.site_xmat[site_id].reshape(3, 3).copy(),
+        jacp=jacp,
+        jacr=jacr,
+        mass_matrix=mass_matrix,
+        bias=data.qfrc_bias.copy(),
+    )
+
+
+def as_jax(readings: Readings) -> Readings:
+    """The readings as JAX arrays in JAX's default float type."""
+    return jax.tree.map(jnp.asarray, readings)
+
+
 class Task(abc.ABC):
-    """A manipulation task. Immutable after construction; hashed by identity, so that compiled
-    rollouts can be cached per task.
+    """A manipulation task.
+
+    Immutable after construction; hashed by identity, so that compiled rollouts can be cached
+    per task.
 
     Subclasses set, in `__init__`: `name`, `model` (the compiled `mujoco.MjModel`), `dim` (D),
     `timing`, `site_id` and `body_id` (the control site and the body that carries it). All
@@ -70,21 +106,21 @@ class Task(abc.ABC):
         """State relative to the goal, its velocity, and the task-space inertia."""
 
     @abc.abstractmethod
-    def command(self, readings: Readings, observation: Observation, wrench: jax.Array) -> jax.Array:
+    def command(self, readings: Readings, observation: Observation, wrench: Array) -> Array:
         """Actuator controls (nu,) that apply the policy's `wrench` (D,)."""
 
     @abc.abstractmethod
     def reward_terms(
-        self, observation: Observation, wrench: jax.Array, is_final: jax.Array
-    ) -> dict[str, jax.Array]:
+        self, observation: Observation, wrench: Array, is_final: Array
+    ) -> dict[str, Array]:
         """Weighted reward terms (scalars) of one control step; their sum is the reward."""
 
     @abc.abstractmethod
-    def success(self, observation: Observation) -> jax.Array:
+    def success(self, observation: Observation) -> Array:
         """Whether the task is achieved at this (final) observation, a boolean scalar."""
 
     @abc.abstractmethod
-    def position_error(self, observation: Observation) -> jax.Array:
+    def position_error(self, observation: Observation) -> Array:
         """Distance (m) of the controlled point from the goal, a scalar."""
 
     @abc.abstractmethod
@@ -97,8 +133,24 @@ class Task(abc.ABC):
 
     @abc.abstractmethod
     def validate_initial_qpos(self, qpos: np.ndarray) -> None:
-        """Raise ValueError naming the problem if a start configuration (..., nq) is outside the
-        workspace or inside an obstacle."""
+        """Raise ValueError naming the problem if a start configuration (..., nq) is not valid.
 
-    def reward(self, observation: Observation, wrench: jax.Array, is_final: jax.Array) -> jax.Array:
-        return sum(self.reward_terms(observation, wrench, is_final).values())
+        A start is invalid outside the workspace or inside an obstacle.
+        """
+
+    @property
+    def walls_in_goal_frame(self) -> list[Wall]:
+        """Obstacles a 2-D figure draws, as boxes in the policy's coordinates s; none by default."""
+        return []
+
+    def observation_at(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> Observation:
+        """The observation of the configuration `qpos` (nq,) with velocity `qvel` (nv,; rest by default)."""
+        data = mujoco.MjData(self.model)
+        data.qpos[:] = qpos
+        if qvel is not None:
+            data.qvel[:] = qvel
+        return self.observe(as_jax(readings_from_mjdata(self.model, data, self.site_id)))
+
+    def start_observation(self) -> Observation:
+        """The observation at the nominal start, at rest (the informative initialisation's input)."""
+        return self.observation_at(self.initial_qpos())

@@ -15,13 +15,15 @@ Geometry and contact settings are in `assets/block_insertion.xml` (why each sett
 
 import dataclasses
 from pathlib import Path
+from typing import override
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from imogic_jax.tasks.base import Observation, Readings, Task, Timing
+from imogic_jax.arrays import Array
+from imogic_jax.tasks.base import Observation, Readings, Task, Timing, Wall
+from imogic_jax.tasks.rewards import RewardWeights, final_factor, force_cost, log_shaped_cost
 
 MODEL_PATH = Path(__file__).parent / "assets" / "block_insertion.xml"
 
@@ -44,40 +46,23 @@ WALLS = ("upper_wall", "lower_wall", "back_wall")
 
 
 @dataclasses.dataclass(frozen=True)
-class BlockReward:
-    """Weights of the per-step reward, a negative cost:
+class BlockReward(RewardWeights):
+    """Weights of the block's per-step reward (`rewards.RewardWeights`), a negative cost.
 
         r = -c shape(d) - force_weight |u|^2,    c = final_weight at the last step, else 1
-        shape(d) = distance_weight d^2 + log_weight (log(d^2 + log_offset) - log(log_offset))
 
     with `d` the distance (m) of the block centre from the goal and `u` the force (N).
 
     The paper states "Euclidean distance plus quadratic action cost" without weights. `shape`
-    and the x20 at the last step are the authors' peg-in-hole reward (after Levine et al.,
-    JMLR 2016; REFERENCE.md section 3): the log part is steepest a few millimetres from the
-    goal, so the last millimetres of an insertion still pay, unlike with d^2 alone. With these
-    weights and `1e-6 |u|^2`, a NumPy prototype of the method learned the paper's Tasks 1 and 2;
-    plain distance with `1e-4 |u|^2` learned nothing, because the force cost punished the
-    stiffness an insertion needs (REFERENCE.md section 6). With `1e-6`, a 100 N push costs 0.01
-    per step against 4.8 for being 10 mm off. Checked on this model with a NumPy version of the
-    method (15 samples, 50 iterations, 10 seeds; mean success over the last 5 iterations):
+    and the x20 at the last step are the authors' peg-in-hole reward, applied to the block:
+    with these weights and `1e-6 |u|^2`, a NumPy prototype of the method learned the paper's
+    Tasks 1 and 2; plain distance with `1e-4 |u|^2` learned nothing, because the force cost
+    punished the stiffness an insertion needs (docs/tasks.md). With `1e-6`, a 100 N push costs
+    0.01 per step against 4.8 for being 10 mm off. Checked on this model with a NumPy version of
+    the method (15 samples, 50 iterations, 10 seeds; mean success over the last 5 iterations):
     Task 1 (K = 1) 0.70, Task 2 (K = 8) 0.59, single seeds ranging from 0 to 1; with
     final_weight 1 (no terminal emphasis), 0.67 and 0.48.
     """
-
-    distance_weight: float = 1.0  # w, on d^2 (m^-2)
-    log_weight: float = 2.0  # v
-    log_offset: float = 1e-5  # a (m^2): the log term is steepest at d = sqrt(a) = 3 mm
-    force_weight: float = 1e-6  # on |u|^2 (N^-2)
-    final_weight: float = 20.0  # how many times shape(d) counts at the last control step
-
-    def __post_init__(self):
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if not np.isfinite(value) or value < 0.0:
-                raise ValueError(f"BlockReward.{field.name} must be finite and >= 0, got {value}")
-        if self.log_offset == 0.0:
-            raise ValueError("BlockReward.log_offset must be > 0 (it is inside a log)")
 
 
 class BlockInsertion(Task):
@@ -137,7 +122,8 @@ class BlockInsertion(Task):
         }
 
     @property
-    def walls_in_goal_frame(self) -> list[tuple[np.ndarray, np.ndarray]]:
+    @override
+    def walls_in_goal_frame(self) -> list[Wall]:
         """Each wall as (centre (2,), half-size (2,)) in the policy's coordinates s (for plots)."""
         return [
             (self.model.geom(wall).pos[:2] - self.goal, self.model.geom(wall).size[:2].copy())
@@ -146,6 +132,7 @@ class BlockInsertion(Task):
 
     # -- the policy's view ------------------------------------------------------------------
 
+    @override
     def observe(self, readings: Readings) -> Observation:
         # The slide joints are the x and y axes (site Jacobian = identity), so the task-space
         # inertia is the joint-space one: block mass plus joint armature on the diagonal.
@@ -155,47 +142,42 @@ class BlockInsertion(Task):
             inertia=readings.mass_matrix,
         )
 
-    def command(self, readings: Readings, observation: Observation, wrench: jax.Array) -> jax.Array:
+    @override
+    def command(self, readings: Readings, observation: Observation, wrench: Array) -> Array:
         return wrench  # motors of gear 1 on the x and y slides: ctrl is the force in N
 
     # -- reward and outcome -----------------------------------------------------------------
 
-    def _shape(self, distance: jax.Array) -> jax.Array:
-        w = self.reward_weights
-        squared = distance**2
-        return w.distance_weight * squared + w.log_weight * (
-            jnp.log(squared + w.log_offset) - jnp.log(w.log_offset)
-        )
-
-    def distance_term(self, observation: Observation, is_final: jax.Array) -> jax.Array:
-        weight = jnp.where(is_final, self.reward_weights.final_weight, 1.0)
-        return -weight * self._shape(self.position_error(observation))
-
-    def force_term(self, wrench: jax.Array) -> jax.Array:
-        return -self.reward_weights.force_weight * jnp.sum(wrench**2)
-
+    @override
     def reward_terms(
-        self, observation: Observation, wrench: jax.Array, is_final: jax.Array
-    ) -> dict[str, jax.Array]:
+        self, observation: Observation, wrench: Array, is_final: Array
+    ) -> dict[str, Array]:
+        weights = self.reward_weights
         return {
-            "distance": self.distance_term(observation, is_final),
-            "force": self.force_term(wrench),
+            "distance": -final_factor(weights, is_final) * log_shaped_cost(jnp.sum(observation.s**2), weights),
+            "force": -force_cost(wrench, weights),
         }
 
-    def position_error(self, observation: Observation) -> jax.Array:
+    @override
+    def position_error(self, observation: Observation) -> Array:
         return jnp.linalg.norm(observation.s)
 
-    def success(self, observation: Observation) -> jax.Array:
+    @override
+    def success(self, observation: Observation) -> Array:
         return self.position_error(observation) <= SUCCESS_TOLERANCE
 
     # -- start states -----------------------------------------------------------------------
 
+    @override
     def initial_qpos(self) -> np.ndarray:
         return np.array(START[self.variant])  # qpos is the block centre: the body is at the origin
 
+    @override
     def sample_initial_qpos(self, rng: np.random.Generator, num: int) -> np.ndarray:
-        """Starts drawn uniformly from the disc of `start_radius` around the nominal one,
-        redrawing any that overlap a wall or leave the workspace; (num, 2)."""
+        """Starts drawn uniformly from the disc of `start_radius` around the nominal one; (num, 2).
+
+        Starts that overlap a wall or leave the workspace are drawn again.
+        """
         nominal = self.initial_qpos()
         accepted = np.empty((0, 2))
         while len(accepted) < num:
@@ -206,6 +188,7 @@ class BlockInsertion(Task):
             accepted = np.concatenate([accepted, candidates[valid]])
         return accepted[:num]
 
+    @override
     def validate_initial_qpos(self, qpos: np.ndarray) -> None:
         qpos = np.asarray(qpos, dtype=float)
         if qpos.ndim == 0 or qpos.shape[-1] != self.model.nq:

@@ -32,30 +32,30 @@ Every function acts on one simulation's `Readings`; engines `vmap` them.
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
+from imogic_jax.arrays import Array
 from imogic_jax.tasks.base import Readings
 
 
 class GoalFrame(NamedTuple):
     """A frame fixed in the world (NumPy or JAX arrays)."""
 
-    position: jax.Array  # (3,)   world position of the origin
-    rotation: jax.Array  # (3, 3) world orientation (columns: the frame's axes)
+    position: Array  # (3,)   world position of the origin
+    rotation: Array  # (3, 3) world orientation (columns: the frame's axes)
 
 
 class TaskSpace(NamedTuple):
     """The task-space quantities of one simulation at one instant."""
 
-    s: jax.Array  # (6,)          goal-frame position and XYZ Euler angles of the control site
-    sd: jax.Array  # (6,)         time derivative of s
-    jacobian: jax.Array  # (6, nv) analytic Jacobian J_A
-    inertia: jax.Array  # (6, 6)  task-space inertia Lambda
+    s: Array  # (6,)          goal-frame position and XYZ Euler angles of the control site
+    sd: Array  # (6,)         time derivative of s
+    jacobian: Array  # (6, nv) analytic Jacobian J_A
+    inertia: Array  # (6, 6)  task-space inertia Lambda
 
 
-def rotation_from_euler_xyz(angles: jax.Array) -> jax.Array:
+def rotation_from_euler_xyz(angles: Array) -> Array:
     """R = Rx(phi_1) Ry(phi_2) Rz(phi_3) for angles (3,); returns (3, 3)."""
     (sa, sb, sc), (ca, cb, cc) = jnp.sin(angles), jnp.cos(angles)
     return jnp.array(
@@ -67,7 +67,7 @@ def rotation_from_euler_xyz(angles: jax.Array) -> jax.Array:
     )
 
 
-def euler_xyz(rotation: jax.Array) -> jax.Array:
+def euler_xyz(rotation: Array) -> Array:
     """XYZ Euler angles (3,) of a rotation matrix (3, 3), the branch with cos(phi_2) >= 0."""
     r = rotation
     return jnp.array(
@@ -79,7 +79,7 @@ def euler_xyz(rotation: jax.Array) -> jax.Array:
     )
 
 
-def euler_rate_map(angles: jax.Array) -> jax.Array:
+def euler_rate_map(angles: Array) -> Array:
     """T(phi) (3, 3) with omega = T(phi) phid, omega in the frame the angles are relative to.
 
     omega = e_x phid_1 + Rx(phi_1) e_y phid_2 + Rx(phi_1) Ry(phi_2) e_z phid_3 (sec. 3.6).
@@ -89,21 +89,21 @@ def euler_rate_map(angles: jax.Array) -> jax.Array:
     return jnp.array([[1.0, 0.0, sb], [0.0, ca, -sa * cb], [0.0, sa, ca * cb]])
 
 
-def inverse_euler_rate_map(angles: jax.Array) -> jax.Array:
+def inverse_euler_rate_map(angles: Array) -> Array:
     """T(phi)^-1 (3, 3) in closed form; singular at phi_2 = +-pi/2 (det T = cos phi_2)."""
     sa, sb, _ = jnp.sin(angles)
     ca, cb, _ = jnp.cos(angles)
     return jnp.array([[cb, sa * sb, -ca * sb], [0.0, ca * cb, sa * cb], [0.0, -sa, ca]]) / cb
 
 
-def pose(readings: Readings, goal: GoalFrame) -> jax.Array:
-    """s (6,): goal-frame position and XYZ Euler angles of the control site."""
+def pose(readings: Readings, goal: GoalFrame) -> Array:
+    """S (6,): goal-frame position and XYZ Euler angles of the control site."""
     rotation_t = jnp.asarray(goal.rotation).T
     position = rotation_t @ (readings.site_pos - jnp.asarray(goal.position))
     return jnp.concatenate([position, euler_xyz(rotation_t @ readings.site_rot)])
 
 
-def analytic_jacobian(readings: Readings, goal: GoalFrame, angles: jax.Array) -> jax.Array:
+def analytic_jacobian(readings: Readings, goal: GoalFrame, angles: Array) -> Array:
     """J_A (6, nv) = [R_g^T J_p; T(phi)^-1 R_g^T J_r] at the Euler angles `angles` (3,)."""
     rotation_t = jnp.asarray(goal.rotation).T
     translational = rotation_t @ readings.jacp
@@ -111,7 +111,7 @@ def analytic_jacobian(readings: Readings, goal: GoalFrame, angles: jax.Array) ->
     return jnp.concatenate([translational, rotational], axis=0)
 
 
-def task_inertia(mass_matrix: jax.Array, jacobian: jax.Array) -> jax.Array:
+def task_inertia(mass_matrix: Array, jacobian: Array) -> Array:
     """Lambda = (J M^-1 J^T)^-1 (D, D), symmetric positive definite away from singularities."""
     mass_factor = jsl.cho_factor(mass_matrix)
     mobility = jacobian @ jsl.cho_solve(mass_factor, jacobian.T)  # J M^-1 J^T
@@ -132,8 +132,8 @@ def task_space(readings: Readings, goal: GoalFrame) -> TaskSpace:
 
 
 def null_space_damping(
-    readings: Readings, jacobian: jax.Array, inertia: jax.Array, *, gain: float
-) -> jax.Array:
+    readings: Readings, jacobian: Array, inertia: Array, *, gain: float
+) -> Array:
     """-k_N M qd_N (nv,), the damping torque of the null-space motion.
 
     M qd_N = M (I - Jbar J) qd = M qd - J^T Lambda J qd, with Jbar = M^-1 J^T Lambda; the torque
@@ -145,13 +145,13 @@ def null_space_damping(
 
 def joint_torque(
     readings: Readings,
-    jacobian: jax.Array,
-    inertia: jax.Array,
-    wrench: jax.Array,
+    jacobian: Array,
+    inertia: Array,
+    wrench: Array,
     *,
     null_space_gain: float,
-) -> jax.Array:
-    """tau (nv,) = J_A^T u + qfrc_bias - k_N M qd_N for a task-space wrench u (6,)."""
+) -> Array:
+    """Tau (nv,) = J_A^T u + qfrc_bias - k_N M qd_N for a task-space wrench u (6,)."""
     return (
         jacobian.T @ wrench
         + readings.bias

@@ -10,15 +10,16 @@ peg-down orientation has Euler angles 0.
 
 import dataclasses
 from pathlib import Path
+from typing import override
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from imogic_jax.rollout.readings import as_jax, readings_from_mjdata
+from imogic_jax.arrays import Array
 from imogic_jax.tasks import operational_space
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing
+from imogic_jax.tasks.rewards import RewardWeights, final_factor, force_cost, log_shaped_cost
 
 ASSET = Path(__file__).parent / "assets" / "arm7.xml"
 
@@ -26,45 +27,17 @@ _WALLS = ("wall_px", "wall_nx", "wall_py", "wall_ny")
 
 
 @dataclasses.dataclass(frozen=True)
-class PegReward:
-    """Weights of the authors' peg reward (after Levine et al. 2015):
+class PegReward(RewardWeights):
+    """Weights of the authors' peg reward (`rewards.RewardWeights`, after Levine et al. 2016).
 
-        shape(d) = w d^2 + v log(d^2 + a) - v log a
-        r = -shape(|position error|) - shape(|Euler angles|) - c_v |sd|^2 - c_f |u|^2
+        r = -c [shape(|position error|) + shape(|Euler angles|)] - velocity_weight |sd|^2
+            - force_weight |u|^2,    c = final_weight at the last step, else 1,
 
-    with both shape terms multiplied by `final_multiplier` at the final step. Distances in m and
-    rad, sd in m/s and rad/s, the wrench u in N and N m.
+    distances in m and rad, sd in m/s and rad/s, the wrench u in N and N m.
     """
 
-    quadratic: float = 1.0  # w
-    log: float = 2.0  # v
-    log_offset: float = 1e-5  # a
-    velocity: float = 0.1
-    force: float = 0.01
-    final_multiplier: float = 20.0
-
-
-def shape(squared_distance: jax.Array, reward: PegReward) -> jax.Array:
-    """w d^2 + v log(d^2 + a) - v log a, from d^2; log1p keeps float32 accurate near 0."""
-    return reward.quadratic * squared_distance + reward.log * jnp.log1p(
-        squared_distance / reward.log_offset
-    )
-
-
-def position_cost(observation: Observation, reward: PegReward) -> jax.Array:
-    return shape(jnp.sum(observation.s[:3] ** 2), reward)
-
-
-def rotation_cost(observation: Observation, reward: PegReward) -> jax.Array:
-    return shape(jnp.sum(observation.s[3:] ** 2), reward)
-
-
-def velocity_cost(observation: Observation, reward: PegReward) -> jax.Array:
-    return reward.velocity * jnp.sum(observation.sd**2)
-
-
-def force_cost(wrench: jax.Array, reward: PegReward) -> jax.Array:
-    return reward.force * jnp.sum(wrench**2)
+    force_weight: float = 0.01
+    velocity_weight: float = 0.1
 
 
 class PegInHole(Task):
@@ -77,6 +50,13 @@ class PegInHole(Task):
       null_space_gain: decay rate (1/s) of the arm's null-space (self-motion) velocity under the
         controller's null-space damping; 10/s settles the elbow in about 0.3 s and, times the
         10 ms control period, stays far below the zero-order hold's stability limit of 2.
+
+    The task-space inertia Lambda of `start_observation()` couples translation and rotation
+    strongly at the peg tip (Lambda_xx = 10 kg, but a force along x meets an apparent inertia
+    1 / (Lambda^-1)_xx = 2.1 kg). Per-axis critical damping from the diagonal of Lambda therefore
+    overdamps in the sense that matters under the 10 ms zero-order hold: with isotropic 2000 N/m
+    it gives dt * max eig(Lambda^-1 D) = 2.06 > 2 and the arm goes unstable; from the apparent
+    inertias it is 1.09.
     """
 
     control_dt = 0.01
@@ -141,77 +121,67 @@ class PegInHole(Task):
         self._initial_qpos = self.solve_ik(self._start_tip, start=np.asarray(self.rest_posture))
         self.validate_initial_qpos(self._initial_qpos)
 
-        data.qpos[:] = self._initial_qpos
-        start = self.observe(as_jax(readings_from_mjdata(self.model, data, self.site_id, self.body_id)))
-        self._initial_state = np.asarray(start.s)
-        self._initial_inertia = np.asarray(start.inertia)
-
     # ---- the policy's interface -------------------------------------------------------------
 
+    @override
     def observe(self, readings: Readings) -> Observation:
         task = operational_space.task_space(readings, self.goal)
         return Observation(s=task.s, sd=task.sd, inertia=task.inertia)
 
-    def command(self, readings: Readings, observation: Observation, wrench: jax.Array) -> jax.Array:
+    @override
+    def command(self, readings: Readings, observation: Observation, wrench: Array) -> Array:
         """Motor controls (nu = nv, gear 1): tau = J_A^T u + qfrc_bias - k_N M qd_N."""
         jacobian = operational_space.analytic_jacobian(readings, self.goal, observation.s[3:])
         return operational_space.joint_torque(
             readings, jacobian, observation.inertia, wrench, null_space_gain=self.null_space_gain
         )
 
+    @override
     def reward_terms(
-        self, observation: Observation, wrench: jax.Array, is_final: jax.Array
-    ) -> dict[str, jax.Array]:
+        self, observation: Observation, wrench: Array, is_final: Array
+    ) -> dict[str, Array]:
         weights = self.reward_weights
-        final = jnp.where(is_final, weights.final_multiplier, 1.0)
+        final = final_factor(weights, is_final)
         return {
-            "position": -final * position_cost(observation, weights),
-            "rotation": -final * rotation_cost(observation, weights),
-            "velocity": -velocity_cost(observation, weights),
+            "position": -final * log_shaped_cost(jnp.sum(observation.s[:3] ** 2), weights),
+            "rotation": -final * log_shaped_cost(jnp.sum(observation.s[3:] ** 2), weights),
+            "velocity": -weights.velocity_weight * jnp.sum(observation.sd**2),
             "force": -force_cost(wrench, weights),
         }
 
-    def insertion_depth(self, observation: Observation) -> jax.Array:
+    def insertion_depth(self, observation: Observation) -> Array:
         """Depth (m) of the peg tip below the hole's rim; negative above it."""
         return self.hole_depth - observation.s[2]
 
-    def success(self, observation: Observation) -> jax.Array:
-        """Inserted at least 20 mm: the tip that deep below the rim, and laterally within the
-        opening (a tip below the rim's height outside the walls is on the table, not in the
-        hole)."""
+    @override
+    def success(self, observation: Observation) -> Array:
+        """Inserted at least 20 mm: the tip that deep below the rim and within the opening.
+
+        A tip below the rim's height outside the walls is on the table, not in the hole.
+        """
         inside = jnp.all(jnp.abs(observation.s[:2]) <= self.hole_half_width)
         return inside & (self.insertion_depth(observation) >= self.success_depth)
 
-    def position_error(self, observation: Observation) -> jax.Array:
+    @override
+    def position_error(self, observation: Observation) -> Array:
         return jnp.linalg.norm(observation.s[:3])
 
     # ---- start states -----------------------------------------------------------------------
 
-    @property
-    def initial_state(self) -> np.ndarray:
-        """s0 (D,): the task state at `initial_qpos()`, for the informative initialisation."""
-        return self._initial_state.copy()
-
-    @property
-    def initial_inertia(self) -> np.ndarray:
-        """Lambda (D, D): the task-space inertia at `initial_qpos()`, for critical damping.
-
-        Translation and rotation are strongly coupled at the peg tip (Lambda_xx = 10 kg, but a
-        force along x meets an apparent inertia 1 / (Lambda^-1)_xx = 2.1 kg). Per-axis critical
-        damping from the diagonal of Lambda therefore overdamps in the sense that matters under
-        the 10 ms zero-order hold: with isotropic 2000 N/m it gives dt * max eig(Lambda^-1 D) =
-        2.06 > 2 and the arm goes unstable; from the apparent inertias it is 1.09. Keep
-        dt * max eig(Lambda^-1 D) below 2 (and sqrt(max eig(Lambda^-1 S)) dt below 1)."""
-        return self._initial_inertia.copy()
-
+    @override
     def initial_qpos(self) -> np.ndarray:
-        """The peg pointing down, its tip 10 cm to the side (+y) of and 5 cm above the centre of
-        the hole's rim; solved by IK at construction. (nq,)"""
+        """The peg pointing down, 10 cm beside (+y) and 5 cm above the rim's centre; (nq,).
+
+        Solved by IK at construction.
+        """
         return self._initial_qpos.copy()
 
+    @override
     def sample_initial_qpos(self, rng: np.random.Generator, num: int) -> np.ndarray:
-        """The peg pointing down, its tip uniform within +- `start_half_size` around the nominal
-        start, each solved by IK from `initial_qpos()`. (num, nq)"""
+        """The peg pointing down, its tip uniform in +- `start_half_size` around the start; (num, nq).
+
+        Each is solved by IK from `initial_qpos()`.
+        """
         half = np.asarray(self.start_half_size)
         offsets = rng.uniform(-half, half, size=(num, 3))  # goal-frame axes
         targets = self._start_tip + offsets @ self.goal.rotation.T
@@ -219,10 +189,13 @@ class PegInHole(Task):
         self.validate_initial_qpos(qpos)
         return qpos
 
+    @override
     def validate_initial_qpos(self, qpos: np.ndarray) -> None:
-        """Raise ValueError naming the first problem found in start configurations (..., nq):
-        a joint outside its range, the peg penetrating a wall or the table, or the tip outside
-        the workspace box (`workspace_low`, `workspace_high`, `workspace_max_angle`)."""
+        """Raise ValueError naming the first problem found in start configurations (..., nq).
+
+        The problems: a joint outside its range, the peg penetrating a wall or the table, or the
+        tip outside the workspace box (`workspace_low`, `workspace_high`, `workspace_max_angle`).
+        """
         qpos = np.asarray(qpos, dtype=float)
         nq = self.model.nq
         if qpos.shape[-1:] != (nq,):
@@ -272,9 +245,10 @@ class PegInHole(Task):
                 f"+-{self.workspace_max_angle:.4f} rad from pointing down"
             )
 
-    def solve_ik(self, tip_position: np.ndarray, *, start: np.ndarray | None = None) -> np.ndarray:
-        """Joint positions (nq,) that put the peg tip at the world position `tip_position` (3,)
-        with the peg pointing down (the goal frame's orientation); not checked for validity.
+    def solve_ik(self, tip_position: Array, *, start: Array | None = None) -> np.ndarray:
+        """Joint positions (nq,) that put the peg tip at `tip_position` (3,), pointing down.
+
+        The orientation is the goal frame's; the result is not checked for validity.
 
         Damped least squares on the 6-D pose error plus a step towards `rest_posture` projected
         onto the Jacobian's null space, from `start` (default: `initial_qpos()`); deterministic,

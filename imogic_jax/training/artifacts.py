@@ -1,29 +1,32 @@
-"""What a finished run leaves besides checkpoints: the evaluation of the deployable policy,
-`summary.json`, the paper's figures and a rollout video."""
+"""What a finished run leaves besides checkpoints.
+
+The evaluation of the deployable policy, `summary.json`, the paper's figures and a rollout video.
+
+Every function takes data (the run directory, the config, the task, parameters, records), never
+a trainer, so that any ask/tell loop can produce the same outputs.
+"""
 
 import json
-import logging
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import numpy as np
 
 from imogic_jax import policy
 from imogic_jax.rollout import Rollouts, make_rollout
-from imogic_jax.training import checkpoint, figures, video
+from imogic_jax.tasks import Task
+from imogic_jax.training import figures, video
+from imogic_jax.training.config import TrainConfig
 from imogic_jax.training.records import SUMMARY_FILE, device_description, read_metrics, versions
-
-if TYPE_CHECKING:
-    from imogic_jax.training.trainer import Trainer, TrainState
-
-logger = logging.getLogger(__name__)
 
 FIGURES_DIR = "figures"
 FIRST_ITERATION_FILE = "first_iteration.npz"
 SUCCESS_TARGET = 0.8
 EXPLORATION_ITERATIONS = 10  # Fig. 8a: the first iterations, where stable exploration matters most
+
+MetricsBySeed = dict[int, list[dict[str, Any]]]
 
 
 def _first(tree: Any) -> Any:
@@ -31,8 +34,15 @@ def _first(tree: Any) -> Any:
 
 
 def save_first_iteration(run_dir: Path, population: policy.IMogicParams, rollouts: Rollouts) -> None:
-    """Keeps rollout 0 of the first seed's first iteration (Fig. 6a and 6d), so that the figures
-    can be drawn at the end even of a resumed run."""
+    """Keeps rollout 0 of the first seed's first iteration (Fig. 6a and 6d).
+
+    The figures can then be drawn at the end even of a resumed run.
+
+    Args:
+        run_dir: the run directory.
+        population: the first iteration's population, leaves (num_seeds, N_s, ...).
+        rollouts: its rollouts, leading axis num_seeds * N_s.
+    """
     directory = Path(run_dir) / FIGURES_DIR
     directory.mkdir(exist_ok=True)
     params = _first(_first(population))
@@ -57,9 +67,19 @@ def _first_reaching(values: list[float], target: float) -> int | None:
     return next((index + 1 for index, value in enumerate(values) if value >= target), None)
 
 
-def summarize(trainer: "Trainer", metrics_by_seed: dict[int, list[dict[str, Any]]], evaluation: dict[str, Any],
-              wall_s: float) -> dict[str, Any]:
-    config = trainer.config
+def run_summary(config: TrainConfig, metrics_by_seed: MetricsBySeed, evaluation: dict[str, Any],
+                wall_s: float) -> dict[str, Any]:
+    """summary.json's content: outcomes per seed, the stability counts, provenance.
+
+    Args:
+        config: the run's configuration.
+        metrics_by_seed: the run's metrics.jsonl (`records.read_metrics`).
+        evaluation: the deployed policy's evaluation (`evaluate_deployed`).
+        wall_s: the run's wall time (s).
+
+    Returns:
+        A JSON-ready dict.
+    """
     success = {seed: [record["success_rate"] for record in records] for seed, records in metrics_by_seed.items()}
     reached = {seed: _first_reaching(values, SUCCESS_TARGET) for seed, values in success.items()}
     all_records = [record for records in metrics_by_seed.values() for record in records]
@@ -92,68 +112,97 @@ def summarize(trainer: "Trainer", metrics_by_seed: dict[int, list[dict[str, Any]
     }
 
 
-def evaluate(trainer: "Trainer", params: policy.IMogicParams) -> tuple[Rollouts, np.ndarray]:
-    """The deployable policy from the nominal start (rollout 0) and from random starts."""
-    task, config = trainer.task, trainer.config
-    rng = np.random.default_rng(config.seed)
-    starts = np.concatenate([task.initial_qpos()[None], task.sample_initial_qpos(rng, config.num_random_starts)])
-    engine = make_rollout(task, backend=config.backend, num_rollouts=len(starts))
+def rollouts_from_starts(task: Task, params: policy.IMogicParams, *, backend: str, num_random_starts: int,
+                         seed: int) -> Rollouts:
+    """One parameter set from the nominal start (rollout 0) and from random starts (1, 2, ...)."""
+    rng = np.random.default_rng(seed)
+    starts = np.concatenate([task.initial_qpos()[None], task.sample_initial_qpos(rng, num_random_starts)])
+    engine = make_rollout(task, backend=backend, num_rollouts=len(starts))
     batch = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], len(starts), axis=0), params)
-    return jax.device_get(engine(batch, starts)), starts
+    return jax.device_get(engine(batch, starts))
 
 
-def finish(trainer: "Trainer", state: "TrainState", *, wall_s: float) -> dict[str, Any]:
-    tick = time.perf_counter()
-    run_dir, task = trainer.run_dir, trainer.task
-    meta = trainer.meta(state, trainer.config.iterations)
-    deploy = checkpoint.params_from_json(meta["deploy_policy"], dim=task.dim, num_components=trainer.config.K)
-    rollouts, _ = evaluate(trainer, deploy)
-    evaluation = {
-        "kind": trainer.config.deploy,
+def evaluate_deployed(rollouts: Rollouts, kind: str) -> dict[str, Any]:
+    """summary.json's `deployed_policy` from `rollouts_from_starts`' rollouts."""
+    return {
+        "kind": kind,
         "success_from_nominal_start": bool(rollouts.success[0]),
         "final_error_from_nominal_start_m": float(rollouts.final_error[0]),
         "return_from_nominal_start": float(rollouts.total_return[0]),
         "success_rate_from_random_starts": float(np.mean(rollouts.success[1:])) if len(rollouts.success) > 1 else None,
     }
+
+
+def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogicParams, *,
+           wall_s: float) -> dict[str, Any]:
+    """Evaluates the deployed policy, draws the figures and the video, writes summary.json.
+
+    Args:
+        run_dir: the run directory (its metrics.jsonl is read).
+        config: the run's configuration.
+        task: the task.
+        deploy: the deployed parameter set (one set, no batch axis).
+        wall_s: the training's wall time so far (s).
+
+    Returns:
+        summary.json's content.
+    """
+    tick = time.perf_counter()
+    run_dir = Path(run_dir)
+    rollouts = rollouts_from_starts(task, deploy, backend=config.backend,
+                                    num_random_starts=config.num_random_starts, seed=config.seed)
     metrics_by_seed = read_metrics(run_dir)
-    if trainer.config.figures:
-        draw_figures(trainer, metrics_by_seed, deploy, rollouts)
-    if trainer.config.video:
+    if config.figures:
+        draw_figures(run_dir / FIGURES_DIR, task, metrics_by_seed[config.seed], metrics_by_seed, deploy, rollouts,
+                     first=_load_first_iteration(run_dir))
+    if config.video:
         video.render_rollout(task.model, np.asarray(rollouts.qpos[0]), run_dir / FIGURES_DIR / "rollout.gif",
                              fps=round(1.0 / task.timing.control_dt), camera="overview")
-    summary = summarize(trainer, metrics_by_seed, evaluation, wall_s + time.perf_counter() - tick)
+    summary = run_summary(config, metrics_by_seed, evaluate_deployed(rollouts, config.deploy),
+                          wall_s + time.perf_counter() - tick)
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     return summary
 
 
-def draw_figures(trainer: "Trainer", metrics_by_seed: dict[int, list[dict[str, Any]]],
-                 deploy: policy.IMogicParams, rollouts: Rollouts) -> None:
-    directory = trainer.run_dir / FIGURES_DIR
-    directory.mkdir(exist_ok=True)
-    dt = trainer.task.timing.control_dt
-    figures.learning_curve(metrics_by_seed, directory / "learning_curve.png")
-    figures.dof_growth(metrics_by_seed, directory / "dof_growth.png")
-    figures.exploration_std(metrics_by_seed, directory / "exploration_std.png")
+def draw_figures(directory: Path, task: Task, first_seed_records: list[dict[str, Any]],
+                 metrics_by_seed: MetricsBySeed, deploy: policy.IMogicParams, rollouts: Rollouts, *,
+                 first: tuple[np.ndarray, np.ndarray, policy.IMogicParams] | None) -> None:
+    """The run's figures as PNG files in `directory`.
+
+    Args:
+        directory: where the files go.
+        task: the task.
+        first_seed_records: the first seed's metrics records (Fig. 8a from its first iterations).
+        metrics_by_seed: every seed's records.
+        deploy: the deployed parameter set.
+        rollouts: `rollouts_from_starts` of `deploy`.
+        first: the first iteration's rollout 0 (s, V, params) from `save_first_iteration`, or None.
+    """
+    directory = Path(directory)
+    dt = task.timing.control_dt
+    figures.save(figures.learning_curve(metrics_by_seed), directory / "learning_curve.png")
+    figures.save(figures.dof_growth(metrics_by_seed), directory / "dof_growth.png")
+    figures.save(figures.exploration_std(metrics_by_seed), directory / "exploration_std.png")
     early = [
-        [value for value in record.get("distance_max", []) if value is not None]
-        for record in metrics_by_seed[trainer.config.seed][:EXPLORATION_ITERATIONS]
+        np.array([value for value in record.get("distance_max", []) if value is not None])
+        for record in first_seed_records[:EXPLORATION_ITERATIONS]
     ]
-    if early and all(early):
-        figures.exploration_extent(early, directory / "exploration_extent.png")
+    if early and all(values.size for values in early):
+        figures.save(figures.exploration_extent(early), directory / "exploration_extent.png")
     path_last = np.asarray(rollouts.s[0])
     stiffness, damping = jax.vmap(policy.impedance, in_axes=(None, 0))(deploy, path_last)
-    figures.impedance_along_rollout(
-        np.asarray(stiffness), np.asarray(damping), dt, directory / "impedance.png",
-        every=max(1, len(path_last) // 10), positions=path_last[:, :2] if trainer.task.dim == 2 else None,
-    )
-    first = _load_first_iteration(trainer.run_dir)
+    figures.save(figures.impedance_along_rollout(
+        np.asarray(stiffness), np.asarray(damping), dt,
+        every=max(1, len(path_last) // 10), positions=path_last[:, :2] if task.dim == 2 else None,
+    ), directory / "impedance.png")
     if first is not None:
         path_first, energy_first, params_first = first
-        figures.lyapunov_energy(energy_first, np.asarray(rollouts.lyapunov[0]), dt, directory / "lyapunov.png")
-        if trainer.task.dim == 2:
-            figures.potential_contour(params_first, path_first, deploy, path_last, directory / "potential.png",
-                                      walls=trainer.task.walls_in_goal_frame)
+        figures.save(figures.lyapunov_energy(energy_first, np.asarray(rollouts.lyapunov[0]), dt),
+                     directory / "lyapunov.png")
+        if task.dim == 2:
+            figures.save(figures.potential_contour(params_first, path_first, deploy, path_last,
+                                                   walls=task.walls_in_goal_frame), directory / "potential.png")
     if len(rollouts.success) > 1:
-        figures.trajectories_from_random_starts(
-            np.asarray(rollouts.s[1:]), dt, directory / "random_starts.png", success=np.asarray(rollouts.success[1:])
-        )
+        figures.save(figures.trajectories_from_random_starts(
+            np.asarray(rollouts.s[1:]), dt, success=np.asarray(rollouts.success[1:])
+        ), directory / "random_starts.png")

@@ -9,11 +9,12 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from imogic_jax.tasks import TASK_NAMES
+from imogic_jax import search
+from imogic_jax.initialization import INITS
+from imogic_jax.rollout.backends import BACKENDS
+from imogic_jax.tasks import TASK_NAMES, task_options
 from imogic_jax.validation import is_int, is_number, reject_unknown, require
 
-INITS = ("informative", "uninformative")
-BACKENDS = ("auto", "native", "mjx")  # imogic_jax.rollout.BACKENDS, without importing the engines here
 DEPLOY_CHOICES = ("mean", "best_elite")
 ALGOS = ("imogic",)
 
@@ -31,14 +32,15 @@ class AlgoConfig:
     """Settings of the stability-guaranteed search beyond K and beta."""
 
     name: str = "imogic"
-    attractor_variance_floor: float = 1e-6  # m^2 (rad^2): floor of the attractors' covariance
-    max_dof: float = 1e7  # bound on every Wishart/Gamma dof (REFERENCE.md section 6: overflow)
-    informative_dof: float = 30.0  # paper, section V-B
-    sharpness_dof: float = 20.0  # the authors' value for l_k
-    sharpness: float = 1.0  # mean of l_k at initialisation
-    attractor_variance: float = 1.0  # uninformative init: covariance of the attractors, x I
+    attractor_variance_floor: float = search.DEFAULT_ATTRACTOR_VARIANCE_FLOOR  # floor of the attractors' cov.
+    max_dof: float = search.DEFAULT_MAX_DOF  # bound on every Wishart/Gamma dof (they overflow otherwise)
+    informative_dof: float = search.DEFAULT_INFORMATIVE_DOF  # paper, section V-B
+    sharpness_dof: float = search.DEFAULT_SHARPNESS_DOF  # the authors' value for l_k
+    sharpness: float = search.DEFAULT_SHARPNESS  # mean of l_k at initialisation
+    attractor_variance: float = search.DEFAULT_ATTRACTOR_VARIANCE  # uninformative init: attractors' cov., x I
 
     def __post_init__(self):
+        """Checks every value; raises ValueError naming the key."""
         _require(self.name in ALGOS, "algo.name", self.name, f"one of {ALGOS}")
         for key in ("attractor_variance_floor", "max_dof", "sharpness", "attractor_variance"):
             value = getattr(self, key)
@@ -63,7 +65,7 @@ class TrainConfig:
     num_seeds: int = 1
     init: str = "uninformative"
     init_stiffness: float | None = 10.0  # N/m: mean base translational stiffness at initialisation;
-    # None (informative init only): the paper's scheme, `search.reaching_stiffness` for the episode
+    # None (informative init only): the paper's scheme, `impedance_design.reaching_stiffness`
     init_damping: float | None = None  # N s/m; None: critically damped for the task's inertia
     init_rotation_stiffness: float = 4.0  # N m/rad, 6-D tasks only (the authors' value)
     init_attractors: tuple[tuple[float, ...], ...] | None = None  # K points (goal frame): attractor mean
@@ -77,7 +79,9 @@ class TrainConfig:
     resume: bool | str = False
 
     def __post_init__(self):
+        """Checks every value; raises ValueError naming the key, the value and what is allowed."""
         _require(self.task in TASK_NAMES, "task", self.task, f"one of {', '.join(TASK_NAMES)}")
+        task_options(self.task, self.task_options)  # raises naming a bad reward weight
         _require(is_int(self.K) and self.K >= 0, "K", self.K, "an integer >= 0 (0: a plain spring-damper)")
         _require(_is_positive(self.beta), "beta", self.beta, "a finite number > 0")
         _require(is_int(self.num_samples) and self.num_samples >= 2, "num_samples", self.num_samples,
@@ -114,6 +118,7 @@ class TrainConfig:
 
     @property
     def seeds(self) -> tuple[int, ...]:
+        """The seeds of the run's searches."""
         return tuple(range(self.seed, self.seed + self.num_seeds))
 
     @classmethod

@@ -1,10 +1,9 @@
 """Figures of training runs, drawn like those of Khader et al. (Figs. 5-8).
 
 Every function draws one figure from plain NumPy arrays or from the records of `metrics.jsonl`
-(`metrics_by_seed`: seed -> that seed's records in iteration order), writes it as a PNG to `path`
-and returns `path`. Figures are `matplotlib.figure.Figure` objects on an Agg canvas, never pyplot
-figures: nothing needs a display, no backend is switched globally, and a figure is released as
-soon as its function returns.
+(`metrics_by_seed`: seed -> that seed's records in iteration order) and returns it; `save(fig,
+path)` writes it as a PNG and releases it. Figures are `matplotlib.figure.Figure` objects on an
+Agg canvas, never pyplot figures: nothing needs a display and no backend is switched globally.
 
 States `s` are positions relative to the goal (the goal is the origin), in metres; for 6-D tasks
 the first three components are the translation and the last three XYZ Euler angles (radians).
@@ -12,6 +11,7 @@ the first three components are the translation and the last three XYZ Euler angl
 
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -23,13 +23,13 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Rectangle
 from matplotlib.ticker import MaxNLocator
 
+from imogic_jax.arrays import Array
 from imogic_jax.policy import IMogicParams, potential
+from imogic_jax.search import FACTORS
+from imogic_jax.tasks.base import Wall
 
 MetricsBySeed = Mapping[int, Sequence[dict]]
-Wall = tuple[Sequence[float], Sequence[float]]  # (centre (2,), half-size (2,)) in s-coordinates
 
-# The factors of the search distribution, in the order of eq. (5).
-FACTORS = ("base_stiffness", "base_damping", "stiffness", "damping", "sharpness")
 FACTOR_LABELS = {
     "base_stiffness": "$S^0$",
     "base_damping": "$D^0$",
@@ -48,7 +48,8 @@ def _figure(nrows: int, ncols: int, *, width: float, height: float):
     return fig, axes.ravel()
 
 
-def _save(fig: Figure, path: str | Path) -> Path:
+def save(fig: Figure, path: str | Path) -> Path:
+    """Writes `fig` as a PNG to `path` (creating its directory) and releases it; returns `path`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=_DPI)
@@ -57,7 +58,7 @@ def _save(fig: Figure, path: str | Path) -> Path:
 
 
 def _lookup(record: dict, keys: Sequence[str]) -> float:
-    value = record
+    value: Any = record
     for key in keys:
         if not isinstance(value, dict) or key not in value:
             return np.nan
@@ -85,8 +86,10 @@ def series(metrics_by_seed: MetricsBySeed, *keys: str) -> tuple[np.ndarray, np.n
 
 def _band(ax, x: np.ndarray, values: np.ndarray, *, label: str, color: str,
           center: Callable = np.nanmean, linestyle: str = "-") -> None:
-    """`center` over seeds (axis 0) as a line, shaded between the seeds' min and max; non-finite
-    values (a missing iteration, the -inf return of a diverged rollout) are left out."""
+    """`center` over seeds (axis 0) as a line, shaded between the seeds' min and max.
+
+    Non-finite values (a missing iteration, the -inf return of a diverged rollout) are left out.
+    """
     values = np.where(np.isfinite(values), values, np.nan)
     drawn = np.isfinite(values).any(axis=0)
     x, values = x[drawn], values[:, drawn]
@@ -112,7 +115,7 @@ def _rollouts_axis(ax, metrics_by_seed: MetricsBySeed) -> None:
         top.set_xlabel("rollouts")
 
 
-def learning_curve(metrics_by_seed: MetricsBySeed, path: str | Path) -> Path:
+def learning_curve(metrics_by_seed: MetricsBySeed) -> Figure:
     """Return (population mean and elite mean) and success rate per iteration (Figs. 5, 7a)."""
     fig, (ax_return, ax_success) = _figure(1, 2, width=10, height=3.8)
     iterations, mean_return = series(metrics_by_seed, "return_mean")
@@ -129,7 +132,7 @@ def learning_curve(metrics_by_seed: MetricsBySeed, path: str | Path) -> Path:
         ax.grid(alpha=0.3)
         _rollouts_axis(ax, metrics_by_seed)
     fig.suptitle(f"Learning curve ({_over_seeds(metrics_by_seed)})")
-    return _save(fig, path)
+    return fig
 
 
 def _factors(metrics_by_seed: MetricsBySeed, group: str) -> list[str]:
@@ -138,8 +141,8 @@ def _factors(metrics_by_seed: MetricsBySeed, group: str) -> list[str]:
     return [name for name in FACTORS if name in present] + sorted(present - set(FACTORS))
 
 
-def dof_growth(metrics_by_seed: MetricsBySeed, path: str | Path) -> Path:
-    """ln of the Wishart degrees of freedom nu and the entropy per factor (Fig. 7c; Fig. 3)."""
+def dof_growth(metrics_by_seed: MetricsBySeed) -> Figure:
+    """Ln of the Wishart degrees of freedom nu and the entropy per factor (Fig. 7c; Fig. 3)."""
     fig, (ax_dof, ax_entropy) = _figure(1, 2, width=10, height=3.8)
     for index, name in enumerate(_factors(metrics_by_seed, "dof")):
         iterations, dof = series(metrics_by_seed, "dof", name)
@@ -153,10 +156,10 @@ def dof_growth(metrics_by_seed: MetricsBySeed, path: str | Path) -> Path:
         ax.grid(alpha=0.3)
         ax.legend(title="factor")
     fig.suptitle(f"Search distribution ({_over_seeds(metrics_by_seed)})")
-    return _save(fig, path)
+    return fig
 
 
-def exploration_std(metrics_by_seed: MetricsBySeed, path: str | Path) -> Path:
+def exploration_std(metrics_by_seed: MetricsBySeed) -> Figure:
     """Mean element-wise standard deviation of the attractors s^k and sharpnesses l^k (Fig. 7d)."""
     fig, (ax_attractor, ax_sharpness) = _figure(1, 2, width=10, height=3.8)
     panels = (
@@ -176,12 +179,11 @@ def exploration_std(metrics_by_seed: MetricsBySeed, path: str | Path) -> Path:
     ax_attractor.set_title("Attractors (Gaussian, MLE update)")
     ax_sharpness.set_title("Sharpnesses (Wishart, eq. (7) update)")
     fig.suptitle("Exploration: element-wise standard deviation of the search distribution")
-    return _save(fig, path)
+    return fig
 
 
-def lyapunov_energy(energy_first: np.ndarray, energy_last: np.ndarray, control_dt: float,
-                    path: str | Path, *, labels: tuple[str, str] = ("first iteration", "last iteration")
-                    ) -> Path:
+def lyapunov_energy(energy_first: np.ndarray, energy_last: np.ndarray, control_dt: float, *,
+                    labels: tuple[str, str] = ("first iteration", "last iteration")) -> Figure:
     """V(s, sd) along one rollout of the first and one of the last iteration (Fig. 6a).
 
     energy_first, energy_last: (T+1,) V at each control step [J]; the legend gives each
@@ -199,12 +201,14 @@ def lyapunov_energy(energy_first: np.ndarray, energy_last: np.ndarray, control_d
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
     ax.legend()
-    return _save(fig, path)
+    return fig
 
 
 def _symmetric_eig(matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues (N, D) ascending and eigenvectors (N, D, D) of the symmetric parts of
-    matrices (N, D, D); NaN for a matrix with a non-finite entry (a diverged rollout)."""
+    """Eigenvalues (N, D) ascending and eigenvectors (N, D, D) of symmetric parts of (N, D, D).
+
+    NaN for a matrix with a non-finite entry (a diverged rollout).
+    """
     matrices = np.asarray(matrices, dtype=float)
     finite = np.isfinite(matrices).all(axis=(-2, -1))
     eigenvalues = np.full(matrices.shape[:-1], np.nan)
@@ -222,8 +226,11 @@ def _impedance_units(dim: int) -> tuple[str, str]:
 
 def _ellipses_on_path(ax, positions: np.ndarray, matrices: np.ndarray, steps: np.ndarray, *,
                       color: str, unit: str) -> None:
-    """Each sampled 2x2 matrix as an ellipse on the path, semi-axes along its eigenvectors and
-    proportional to its eigenvalues, the largest drawn at 7% of the path's extent."""
+    """Each sampled 2x2 matrix as an ellipse on the path.
+
+    Semi-axes lie along its eigenvectors, proportional to its eigenvalues; the largest is drawn
+    at 7% of the path's extent.
+    """
     drawn = steps[np.isfinite(positions[steps]).all(axis=1) & np.isfinite(matrices[steps]).all(axis=(1, 2))]
     eigenvalues, eigenvectors = _symmetric_eig(matrices[drawn])
     finite = np.isfinite(positions).all(axis=1)
@@ -242,9 +249,8 @@ def _ellipses_on_path(ax, positions: np.ndarray, matrices: np.ndarray, steps: np
     ax.legend(title=f"semi-axes ∝ eigenvalues\n(largest {largest:.3g} {unit})", fontsize="small")
 
 
-def impedance_along_rollout(stiffness: np.ndarray, damping: np.ndarray, control_dt: float,
-                            path: str | Path, *, every: int, positions: np.ndarray | None = None
-                            ) -> Path:
+def impedance_along_rollout(stiffness: np.ndarray, damping: np.ndarray, control_dt: float, *,
+                            every: int, positions: np.ndarray | None = None) -> Figure:
     """Combined stiffness Sbar(s) and damping Dbar(s) along a rollout (Fig. 6b-c).
 
     stiffness, damping: (T+1, D, D), the matrices of `imogic_jax.policy.impedance` at each state.
@@ -280,7 +286,7 @@ def impedance_along_rollout(stiffness: np.ndarray, damping: np.ndarray, control_
             _ellipses_on_path(ax, positions, matrices, steps, color=color, unit=unit)
             ax.set_title(f"Combined {name} every {every} steps along the path")
     fig.suptitle("Impedance along a rollout")
-    return _save(fig, path)
+    return fig
 
 
 def _potential_grid(params: IMogicParams, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -300,10 +306,10 @@ def _grid_bounds(points: np.ndarray, margin: float = 0.15) -> tuple[np.ndarray, 
 
 
 def potential_contour(params_first: IMogicParams, path_first: np.ndarray, params_last: IMogicParams,
-                      path_last: np.ndarray, path: str | Path, *, goal_offset: Sequence[float] = (0.0, 0.0),
+                      path_last: np.ndarray, *, goal_offset: Sequence[float] = (0.0, 0.0),
                       walls: Sequence[Wall] | None = None,
                       labels: tuple[str, str] = ("first iteration", "last iteration"),
-                      resolution: int = 121) -> Path:
+                      resolution: int = 121) -> Figure:
     """Contours of V(s, sd)|_{sd=0} = Phi(s) with the rollouts' paths overlaid (Fig. 6d-e).
 
     For D == 2 tasks. path_first, path_last: (T+1, 2) states s of one rollout each; walls:
@@ -334,7 +340,7 @@ def potential_contour(params_first: IMogicParams, path_first: np.ndarray, params
         ax.contour(xs + offset[0], ys + offset[1], phi, levels=levels, colors="white",
                    linewidths=0.4, alpha=0.6)
         colorbar = fig.colorbar(filled, ax=ax, label=r"$\Phi(s)$ [J]")
-        ticks = MaxNLocator(6).tick_values(0.0, top)
+        ticks = np.asarray(MaxNLocator(6).tick_values(0.0, top))
         colorbar.set_ticks(ticks[(ticks >= 0.0) & (ticks <= top)])
         for centre, half in walls:
             ax.add_patch(Rectangle(centre - half + offset, *(2 * half), facecolor="0.55",
@@ -350,7 +356,7 @@ def potential_contour(params_first: IMogicParams, path_first: np.ndarray, params
         ax.set_aspect("equal")
         ax.legend(loc="upper right", fontsize="small")
     fig.suptitle(r"Potential $V(s, \dot{s})|_{\dot{s}=0} = \Phi(s)$ with the rollout's path")
-    return _save(fig, path)
+    return fig
 
 
 def _outcome_colors(count: int, success: np.ndarray | None) -> tuple[list[str], list]:
@@ -363,8 +369,8 @@ def _outcome_colors(count: int, success: np.ndarray | None) -> tuple[list[str], 
     return colors, handles
 
 
-def trajectories_from_random_starts(paths: np.ndarray, control_dt: float, path: str | Path, *,
-                                    success: np.ndarray | None = None) -> Path:
+def trajectories_from_random_starts(paths: np.ndarray, control_dt: float, *,
+                                    success: np.ndarray | None = None) -> Figure:
     """Translation of rollouts from random initial positions converging to the goal (Fig. 8b-c).
 
     paths: (R, T+1, D) states s. D == 2: the x-y plane. D >= 3: the first three components (the
@@ -388,7 +394,7 @@ def trajectories_from_random_starts(paths: np.ndarray, control_dt: float, path: 
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
         ax.legend(handles=[*handles, starts, goal], fontsize="small")
-        return _save(fig, path)
+        return fig
     fig = Figure(figsize=(11, 8), layout="constrained")
     FigureCanvasAgg(fig)
     ax3d = fig.add_subplot(2, 2, 1, projection="3d")
@@ -402,16 +408,16 @@ def trajectories_from_random_starts(paths: np.ndarray, control_dt: float, path: 
     goal = ax3d.plot(0.0, 0.0, 0.0, label="goal", **goal_kw)[0]
     ax3d.set(xlabel="$s_x$ [m]", ylabel="$s_y$ [m]", zlabel="$s_z$ [m]", title="3-D path")
     ax3d.legend(handles=[*handles, starts, goal], fontsize="small", loc="upper left")
-    for axis, ax in zip("xyz", axes_time, strict=True):
+    for name, ax in zip("xyz", axes_time, strict=True):
         ax.axhline(0.0, color="black", linewidth=0.8, linestyle=":")
-        ax.set(xlabel="time [s]", ylabel=f"$s_{axis}$ [m]", title=f"{axis} relative to the goal")
+        ax.set(xlabel="time [s]", ylabel=f"$s_{name}$ [m]", title=f"{name} relative to the goal")
         ax.grid(alpha=0.3)
     fig.suptitle(title)
-    return _save(fig, path)
+    return fig
 
 
-def exploration_extent(distances_by_iteration: Sequence[np.ndarray], path: str | Path, *,
-                       first_iteration: int = 1) -> Path:
+def exploration_extent(distances_by_iteration: Sequence[Array], *,
+                       first_iteration: int = 1) -> Figure:
     """Box plot of end-effector distances from the goal per iteration (Fig. 8a).
 
     distances_by_iteration[i]: the distances [m] of iteration first_iteration + i (e.g. of
@@ -429,10 +435,10 @@ def exploration_extent(distances_by_iteration: Sequence[np.ndarray], path: str |
                  "(box: quartiles and median; whiskers: all samples)")
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3, axis="y")
-    return _save(fig, path)
+    return fig
 
 
-def success_comparison(panels: Mapping[str, Mapping[str, MetricsBySeed]], path: str | Path) -> Path:
+def success_comparison(panels: Mapping[str, Mapping[str, MetricsBySeed]]) -> Figure:
     """Success rate per iteration of several configurations: median over seeds, band min-max.
 
     panels: panel title (e.g. the task) -> line label (the configuration) -> its metrics_by_seed.
@@ -452,13 +458,15 @@ def success_comparison(panels: Mapping[str, Mapping[str, MetricsBySeed]], path: 
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small")
     fig.suptitle("Success rate per iteration (median over seeds, band: min-max)")
-    return _save(fig, path)
+    return fig
 
 
-def success_heatmap(success: np.ndarray, ks: Sequence, betas: Sequence, path: str | Path, *,
-                    title: str) -> Path:
-    """Final median success rate over a K x beta grid; success: (len(ks), len(betas)) in [0, 1],
-    NaN where no run had that pair."""
+def success_heatmap(success: np.ndarray, ks: Sequence, betas: Sequence, *,
+                    title: str) -> Figure:
+    """Final median success rate over a K x beta grid.
+
+    success: (len(ks), len(betas)) in [0, 1], NaN where no run had that pair.
+    """
     success = 100.0 * np.asarray(success, dtype=float)
     fig, (ax,) = _figure(1, 1, width=1.3 * len(betas) + 3, height=0.8 * len(ks) + 2)
     image = ax.imshow(np.ma.masked_invalid(success), cmap=colormaps["viridis"].with_extremes(bad="0.85"),
@@ -472,4 +480,4 @@ def success_heatmap(success: np.ndarray, ks: Sequence, betas: Sequence, path: st
     ax.set_yticks(range(len(ks)), [str(k) for k in ks])
     ax.set(xlabel=r"learning rate $\beta$", ylabel="components K", title=title)
     fig.colorbar(image, ax=ax, label="final success rate [%] (median over seeds)")
-    return _save(fig, path)
+    return fig

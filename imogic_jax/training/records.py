@@ -14,8 +14,10 @@ SUMMARY_FILE = "summary.json"
 
 
 def truncate_metrics(path: Path, iterations_done: int) -> None:
-    """Drops records of iterations after the restored checkpoint, and a last line cut short by a
-    kill; replaces the file atomically, so a kill during this loses nothing."""
+    """Drops records of iterations after the restored checkpoint, and a line cut short by a kill.
+
+    The file is replaced atomically, so a kill during this loses nothing.
+    """
     if not path.exists():
         return
     kept = []
@@ -32,16 +34,27 @@ def truncate_metrics(path: Path, iterations_done: int) -> None:
 
 
 def read_metrics(run_dir: Path) -> dict[int, list[dict[str, Any]]]:
-    """metrics.jsonl of a run, grouped by seed in iteration order."""
+    """metrics.jsonl of a run, grouped by seed in iteration order ({} when there is none).
+
+    Raises:
+        ValueError: naming the file and line of a record that is not valid JSON.
+    """
+    path = Path(run_dir) / METRICS_FILE
     by_seed: dict[int, list[dict[str, Any]]] = {}
-    for line in (Path(run_dir) / METRICS_FILE).read_text().splitlines():
-        if line:
-            record = json.loads(line)
+    if not path.exists():
+        return by_seed
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        if line.strip():
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError as error:
+                raise ValueError(f"{path}, line {number}: not valid JSON ({error})") from None
             by_seed.setdefault(record["seed"], []).append(record)
-    return by_seed
+    return {seed: sorted(records, key=lambda r: r["iteration"]) for seed, records in by_seed.items()}
 
 
 def progress_line(task_name: str, records: list[dict[str, Any]], iterations: int) -> str:
+    """The console line of one iteration: success, returns and ln dof, averaged over the seeds."""
     def mean(key):
         return float(np.mean([record[key] for record in records]))
 
@@ -55,6 +68,7 @@ def progress_line(task_name: str, records: list[dict[str, Any]], iterations: int
 
 
 def versions() -> dict[str, str]:
+    """The versions of Python and of the packages a result depends on."""
     import importlib.metadata
 
     packages = ("imogic_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "orbax-checkpoint", "numpy")
@@ -63,6 +77,7 @@ def versions() -> dict[str, str]:
 
 
 def device_description() -> str:
+    """JAX's platform, device kind and count, and the host's processor."""
     device = jax.devices()[0]
     host = platform.processor() or platform.machine()
     return f"{device.platform}: {device.device_kind} x{jax.device_count()} ({host})"

@@ -13,18 +13,19 @@ import signal
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 from imogic_jax import policy, search
+from imogic_jax.deployment import CheckpointError, params_to_json
+from imogic_jax.initialization import initial_search_state
 from imogic_jax.rollout import Rollouts, make_rollout, stability_report
-from imogic_jax.rollout.readings import as_jax, readings_from_mjdata
-from imogic_jax.tasks import Observation, Task, make_task
-from imogic_jax.training import artifacts, checkpoint
+from imogic_jax.tasks import Task, make_task
+from imogic_jax.training import artifacts
+from imogic_jax.training.checkpoint import Checkpointer
 from imogic_jax.training.config import TrainConfig
 from imogic_jax.training.records import METRICS_FILE, progress_line, truncate_metrics
 
@@ -39,57 +40,51 @@ RESUMABLE_CHANGES = frozenset(
 )
 
 
-class TrainState(NamedTuple):
-    """What a checkpoint holds, with a leading (num_seeds,) axis on every leaf."""
-
-    search: search.SearchState
-    best_return: jax.Array  # (num_seeds,)  best single-rollout return so far
-    best_params: policy.IMogicParams  # (num_seeds, ...) the parameters that achieved it
-
-
-def start_observation(task: Task) -> Observation:
-    """The task's observation at its nominal start, at rest."""
-    data = mujoco.MjData(task.model)
-    data.qpos[:] = task.initial_qpos()
-    return task.observe(as_jax(readings_from_mjdata(task.model, data, task.site_id, task.body_id)))
-
-
-def initial_search_state(config: TrainConfig, task: Task, search_config: search.SearchConfig) -> search.SearchState:
-    """The paper's two initialisations (section V), from the config and the task's start."""
-    observation = start_observation(task)
-    dim = task.dim
-    translation = min(dim, 3)
-    inertia = np.asarray(observation.inertia)
-    translational = (
-        np.diag(search.reaching_stiffness(inertia, task.timing.duration))[:translation]
-        if config.init_stiffness is None
-        else config.init_stiffness
+def search_config(config: TrainConfig, task: Task) -> search.SearchConfig:
+    """The static structure of the run's searches (block-diagonal Wisharts for the 6-D arm)."""
+    return search.SearchConfig(
+        num_components=config.K,
+        dim=task.dim,
+        num_samples=config.num_samples,
+        num_elites=config.num_elites,
+        block_diagonal=task.dim == 6,
     )
-    stiffness = np.full(dim, config.init_rotation_stiffness)
-    stiffness[:translation] = translational
-    stiffness = np.diag(stiffness)
-    if config.init == "informative":
-        return search.init_informative(
-            search_config,
-            inertia=inertia,
-            base_stiffness=stiffness,
-            initial_position=np.asarray(observation.s),
-            dof=config.algo.informative_dof,
-            sharpness_dof=config.algo.sharpness_dof,
-            sharpness=config.algo.sharpness,
-        )
-    damping = (
-        search.structured_critical_damping(search_config, inertia, stiffness)
-        if config.init_damping is None
-        else config.init_damping * np.eye(dim)
+
+
+def search_params(config: TrainConfig) -> search.SearchParams:
+    """The traced hyperparameters of the run's searches."""
+    return search.make_params(
+        beta=config.beta,
+        attractor_variance_floor=config.algo.attractor_variance_floor,
+        max_dof=config.algo.max_dof,
     )
-    return search.init_uninformative(
-        search_config,
-        stiffness=stiffness,
-        damping=damping,
-        attractor_variance=config.algo.attractor_variance,
-        sharpness=config.algo.sharpness,
+
+
+def initial_state(config: TrainConfig, task: Task) -> search.SearchState:
+    """One search's initial state, from the config's initialisation keys."""
+    algo = config.algo
+    return initial_search_state(
+        task,
+        search_config(config, task),
+        init=config.init,
+        stiffness=config.init_stiffness,
+        rotation_stiffness=config.init_rotation_stiffness,
+        damping=config.init_damping,
+        attractors=config.init_attractors,
+        informative_dof=algo.informative_dof,
+        sharpness_dof=algo.sharpness_dof,
+        sharpness=algo.sharpness,
+        attractor_variance=algo.attractor_variance,
     )
+
+
+def deploy_params(config: TrainConfig, state: search.SearchState) -> policy.IMogicParams:
+    """The deterministic policy of the first seed (leading axis num_seeds).
+
+    The distribution mean, or the best elite with `deploy=best_elite`.
+    """
+    first_seed = jax.tree.map(lambda leaf: leaf[0], state)
+    return search.mean_params(first_seed) if config.deploy == "mean" else first_seed.best_params
 
 
 def _stack(trees: list[Any]) -> Any:
@@ -120,7 +115,7 @@ class _Interrupt:
         self._previous = signal.signal(signal.SIGINT, self._handle)
         return self
 
-    def _handle(self, signum, frame):
+    def _handle(self, _signum, _frame):
         if self.requested:  # a second Ctrl-C: stop now
             signal.signal(signal.SIGINT, self._previous)
             raise KeyboardInterrupt
@@ -139,18 +134,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.log = log
         self.task = make_task(config.task, **config.task_options)
-        self.search_config = search.SearchConfig(
-            num_components=config.K,
-            dim=self.task.dim,
-            num_samples=config.num_samples,
-            num_elites=config.num_elites,
-            block_diagonal=self.task.dim == 6,
-        )
-        self.search_params = search.make_params(
-            beta=config.beta,
-            attractor_variance_floor=config.algo.attractor_variance_floor,
-            max_dof=config.algo.max_dof,
-        )
+        self.search_params = search_params(config)
         self.num_seeds = config.num_seeds
         self.engine = make_rollout(
             self.task, backend=config.backend, num_rollouts=self.num_seeds * config.num_samples
@@ -159,29 +143,15 @@ class Trainer:
         self._ask = jax.jit(jax.vmap(search.ask, in_axes=(0, 0, None)))
         self._tell = jax.jit(jax.vmap(search.tell, in_axes=(0, 0, 0, None)))
         self._stable = jax.jit(jax.vmap(policy.is_stable))
-        self.checkpointer = checkpoint.Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
+        self.checkpointer = Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
 
     # -- state ---------------------------------------------------------------------------------
-    def fresh_state(self) -> TrainState:
-        single = initial_search_state(self.config, self.task, self.search_config)
-        if self.config.init_attractors is not None and self.config.K > 0:
-            points = np.asarray(self.config.init_attractors, np.float32)
-            if points.shape[1] != self.task.dim:
-                raise ValueError(f"config key 'init_attractors' has points of {points.shape[1]} coordinates; "
-                                 f"task {self.task.name} needs D = {self.task.dim}")
-            single = single._replace(attractor_mean=jnp.asarray(points.reshape(-1)))
-        mean = search.mean_params(single)
-        return TrainState(
-            search=_stack([single] * self.num_seeds),
-            best_return=jnp.full((self.num_seeds,), -jnp.inf),
-            best_params=_stack([mean] * self.num_seeds),
-        )
+    def fresh_state(self) -> search.SearchState:
+        """Every seed's initial search state, stacked (leading axis num_seeds)."""
+        return _stack([initial_state(self.config, self.task)] * self.num_seeds)
 
-    def meta(self, state: TrainState, iteration: int) -> dict[str, Any]:
-        first_seed = jax.tree.map(lambda leaf: leaf[0], state)
-        deploy = (
-            search.mean_params(first_seed.search) if self.config.deploy == "mean" else first_seed.best_params
-        )
+    def meta(self, state: search.SearchState) -> dict[str, Any]:
+        """The checkpoint's JSON item: what the run is, and the policy it deploys."""
         return {
             "task": self.task.name,
             "K": self.config.K,
@@ -189,15 +159,15 @@ class Trainer:
             "seeds": list(self.config.seeds),
             "config": self.config.to_dict(),
             "deploy": self.config.deploy,
-            "deploy_policy": checkpoint.params_to_json(deploy),
+            "deploy_policy": params_to_json(deploy_params(self.config, state)),
             "control_dt": self.task.timing.control_dt,
         }
 
-    def restore(self) -> tuple[TrainState, int]:
+    def restore(self) -> tuple[search.SearchState, int]:
         """The newest checkpoint of this run directory, after checking it belongs to this config."""
         latest = self.checkpointer.latest_iteration()
         if latest is None:
-            raise checkpoint.CheckpointError(
+            raise CheckpointError(
                 f"resume: no checkpoint in {self.checkpointer.directory}; start without resume, "
                 "or point resume at a run directory that has checkpoints/"
             )
@@ -205,26 +175,26 @@ class Trainer:
         expected = {"task": self.task.name, "K": self.config.K, "D": self.task.dim, "seeds": list(self.config.seeds)}
         for key, value in expected.items():
             if meta.get(key) != value:
-                raise checkpoint.CheckpointError(
+                raise CheckpointError(
                     f"resume: checkpoint {self.checkpointer.directory / str(latest)} has {key}={meta.get(key)!r}, "
                     f"this run has {key}={value!r}; resume it with the same task, K and seeds"
                 )
         stored, current = meta["config"], self.config.to_dict()
         for key in sorted((set(stored) | set(current)) - RESUMABLE_CHANGES):
             if json.loads(json.dumps(stored.get(key))) != json.loads(json.dumps(current.get(key))):
-                raise checkpoint.CheckpointError(
+                raise CheckpointError(
                     f"resume: the checkpoint was trained with {key}={stored.get(key)!r}, this run asks for "
                     f"{current.get(key)!r}; a resumed run may change only {', '.join(sorted(RESUMABLE_CHANGES))}"
                 )
         if self.config.iterations < latest:
-            raise checkpoint.CheckpointError(
+            raise CheckpointError(
                 f"resume: the checkpoint has {latest} iterations done, more than iterations={self.config.iterations}"
             )
         state = self.checkpointer.restore(latest, self.fresh_state())
         try:
-            search.check_state(state.search, self.search_params)
+            search.check_state(state, self.search_params)
         except ValueError as error:
-            raise checkpoint.CheckpointError(
+            raise CheckpointError(
                 f"resume: checkpoint {self.checkpointer.directory / str(latest)} holds a search state that "
                 f"could sample unstable parameters ({error}); refusing it"
             ) from error
@@ -232,35 +202,29 @@ class Trainer:
 
     # -- one iteration --------------------------------------------------------------------------
     def iteration_keys(self, iteration: int) -> jax.Array:
+        """One PRNG key per seed for iteration `iteration` (0-based)."""
         return jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), iteration) for seed in self.config.seeds])
 
-    def step(self, state: TrainState, iteration: int
-             ) -> tuple[TrainState, policy.IMogicParams, Rollouts, dict[str, Any]]:
-        """Iteration `iteration` (0-based): ask, roll out, tell."""
-        population, search_state = self._ask(self.iteration_keys(iteration), state.search, self.search_params)
+    def step(self, state: search.SearchState, iteration: int
+             ) -> tuple[search.SearchState, policy.IMogicParams, Rollouts, dict[str, Any]]:
+        """Iteration `iteration` (0-based): ask, roll out, tell.
+
+        Returns the new state, the population, its rollouts and the host metrics (with
+        `stability_violations` per seed).
+        """
+        population, state = self._ask(self.iteration_keys(iteration), state, self.search_params)
         flat = _merge_seeds(population)
         # The sampler cannot produce unstable parameters; this guard makes sure none is ever run.
-        unstable = int(jnp.sum(~self._stable(flat)))
-        if unstable:
-            raise RuntimeError(f"iteration {iteration + 1}: {unstable} sampled parameter sets violate eq. (6); "
-                               "nothing was rolled out (a corrupted search state?)")
+        violations = np.asarray(~self._stable(flat)).reshape(self.num_seeds, -1).sum(axis=1)
+        if violations.any():
+            raise RuntimeError(f"iteration {iteration + 1}: {int(violations.sum())} sampled parameter sets violate "
+                               "eq. (6); nothing was rolled out (a corrupted search state?)")
         rollouts = self.engine(flat, self.initial_qpos)
         returns = rollouts.total_return.reshape(self.num_seeds, -1)
-        search_state, metrics = self._tell(population, returns, search_state, self.search_params)
-        finite_returns = jnp.where(jnp.isfinite(returns), returns, -jnp.inf)
-        best_index = jnp.argmax(finite_returns, axis=1)
-        iteration_best = jnp.take_along_axis(finite_returns, best_index[:, None], axis=1)[:, 0]
-        improved = iteration_best > state.best_return
-        picked = jax.tree.map(lambda leaf: leaf[jnp.arange(self.num_seeds), best_index], population)
-        best_params = jax.tree.map(
-            lambda new, old: jnp.where(improved.reshape(-1, *[1] * (new.ndim - 1)), new, old),
-            picked,
-            state.best_params,
-        )
-        state = TrainState(search_state, jnp.where(improved, iteration_best, state.best_return), best_params)
-        return state, population, rollouts, jax.device_get(metrics)
+        state, metrics = self._tell(population, returns, state, self.search_params)
+        return state, population, rollouts, {**jax.device_get(metrics), "stability_violations": violations}
 
-    def records(self, metrics: dict[str, Any], rollouts: Rollouts, iteration: int, wall_s: float
+    def iteration_records(self, metrics: dict[str, Any], rollouts: Rollouts, iteration: int, wall_s: float
                 ) -> list[dict[str, Any]]:
         """One metrics.jsonl record per seed for iteration `iteration` (1-based: completed)."""
         per_seed = _split_seeds(rollouts, self.num_seeds)
@@ -298,7 +262,16 @@ class Trainer:
 
 
 def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = print) -> dict[str, Any] | None:
-    """Runs (or resumes) training in `run_dir`; returns the summary, or None if interrupted."""
+    """Runs (or resumes) training in `run_dir`; returns the summary, or None if interrupted.
+
+    Args:
+        config: the validated configuration.
+        run_dir: where metrics.jsonl, summary.json, checkpoints/ and figures/ go.
+        log: receives one progress line per iteration.
+
+    Returns:
+        summary.json's content, or None when Ctrl-C stopped the run (a checkpoint was saved).
+    """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     trainer = Trainer(config, run_dir, log=log)
@@ -309,7 +282,7 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
         log(f"resuming {run_dir} after iteration {done}")
     else:
         if trainer.checkpointer.latest_iteration() is not None or metrics_path.exists():
-            raise checkpoint.CheckpointError(
+            raise CheckpointError(
                 f"{run_dir} already holds a run: pass resume=true to continue it, or use a new "
                 "directory; nothing was overwritten"
             )
@@ -320,13 +293,13 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
         for iteration in range(done, config.iterations):
             tick = time.perf_counter()
             state, population, rollouts, metrics = trainer.step(state, iteration)
-            records = trainer.records(metrics, rollouts, iteration + 1, time.perf_counter() - tick)
+            records = trainer.iteration_records(metrics, rollouts, iteration + 1, time.perf_counter() - tick)
             # Metrics before the checkpoint: a kill in between leaves a record that resume drops.
             metrics_file.writelines(json.dumps(record) + "\n" for record in records)
             metrics_file.flush()
             if iteration == 0:
                 artifacts.save_first_iteration(run_dir, population, rollouts)
-            trainer.checkpointer.save(iteration + 1, state, trainer.meta(state, iteration + 1))
+            trainer.checkpointer.save(iteration + 1, state, trainer.meta(state))
             log(progress_line(trainer.task.name, records, config.iterations))
             if interrupt.requested:
                 log(f"interrupted after iteration {iteration + 1}: checkpoint saved; continue with "
@@ -334,4 +307,5 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
                 trainer.checkpointer.close()
                 return None
     trainer.checkpointer.close()
-    return artifacts.finish(trainer, state, wall_s=time.perf_counter() - started)
+    return artifacts.finish(run_dir, config, trainer.task, deploy_params(config, state),
+                            wall_s=time.perf_counter() - started)

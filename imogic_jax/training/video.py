@@ -137,9 +137,9 @@ def _write_video(frames: list[np.ndarray], path: Path, fps: float) -> None:
 
 
 def _render(argv: list[str]) -> None:
-    model_file, qpos_file, out, fps, width, height, camera_id = argv
+    model_file, qpos_file, out, fps, width_text, height_text, camera_id = argv
     model = mujoco.MjModel.from_binary_path(model_file)
-    width, height = int(width), int(height)
+    width, height = int(width_text), int(height_text)
     # The offscreen buffer must hold the frame; the model's default is 640 x 480.
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)

@@ -7,8 +7,9 @@ components, so that the task compiles once per engine.
 
 import numpy as np
 import pytest
-from point_mass import PointMass
-from rollout_helpers import BATCH, NUM_COMPONENTS, spring_dampers
+
+from tests.rollout.point_mass import PointMass
+from tests.rollout.rollout_helpers import BATCH, NUM_COMPONENTS, spring_dampers
 
 
 @pytest.fixture(scope="session")

@@ -8,11 +8,13 @@ that arrives misaligned hits the face beside the entrance and may stay there, he
 friction: outcomes depend on the impedance, as in the block insertion.
 """
 
-import jax
+from typing import override
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from imogic_jax.arrays import Array
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing
 
 _XML = """
@@ -51,6 +53,7 @@ class PointMass(Task):
         self.site_id = self.model.site("centre").id
         self.body_id = self.model.body("mass").id
 
+    @override
     def observe(self, readings: Readings) -> Observation:
         jacobian = readings.jacp[:2]
         inverse_inertia = jacobian @ jnp.linalg.solve(readings.mass_matrix, jacobian.T)
@@ -60,28 +63,35 @@ class PointMass(Task):
             inertia=jnp.linalg.inv(inverse_inertia),
         )
 
-    def command(self, readings: Readings, observation: Observation, wrench: jax.Array):
+    @override
+    def command(self, readings: Readings, observation: Observation, wrench: Array):
         return readings.jacp[:2].T @ wrench + readings.bias
 
-    def reward_terms(self, observation: Observation, wrench: jax.Array, is_final: jax.Array):
+    @override
+    def reward_terms(self, observation: Observation, wrench: Array, is_final: Array):
         distance = jnp.linalg.norm(observation.s)
         return {
             "distance": -jnp.where(is_final, 20.0, 1.0) * distance,
             "force": -1e-6 * jnp.sum(wrench**2),
         }
 
-    def success(self, observation: Observation) -> jax.Array:
+    @override
+    def success(self, observation: Observation) -> Array:
         return self.position_error(observation) < 0.01
 
-    def position_error(self, observation: Observation) -> jax.Array:
+    @override
+    def position_error(self, observation: Observation) -> Array:
         return jnp.linalg.norm(observation.s)
 
+    @override
     def initial_qpos(self) -> np.ndarray:
         return np.array([0.0, 0.1])
 
+    @override
     def sample_initial_qpos(self, rng: np.random.Generator, num: int) -> np.ndarray:
         return self.initial_qpos() + rng.uniform([-0.1, -0.25], [0.1, 0.05], size=(num, 2))
 
+    @override
     def validate_initial_qpos(self, qpos: np.ndarray) -> None:
         qpos = np.asarray(qpos)
         if qpos.shape[-1:] != (2,):

@@ -2,7 +2,6 @@
 optionally with mixture components, built in NumPy so that both engines get identical inputs."""
 
 import numpy as np
-import pytest
 
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout import stability_report
@@ -81,13 +80,3 @@ def replace_rows(params: IMogicParams, rows, replacement: IMogicParams) -> IMogi
         return leaf
 
     return IMogicParams(*(put(a, b) for a, b in zip(params, replacement, strict=True)))
-
-
-def optional_task(name: str):
-    """The registry's task `name`, or a skip while its module is missing or does not import."""
-    from imogic_jax.tasks import make_task
-
-    try:
-        return make_task(name)
-    except (ImportError, AttributeError) as error:
-        pytest.skip(f"{name} is not available yet: {error}")

@@ -3,17 +3,17 @@
 import jax
 import numpy as np
 import pytest
-from rollout_helpers import (
+
+from imogic_jax.rollout import make_rollout, stability_report
+from imogic_jax.tasks import make_task
+from tests.rollout.rollout_helpers import (
     S_ATOL,
     SD_ATOL,
     V_ATOL,
     assert_free_motion_dissipates,
-    optional_task,
     spring_dampers,
     success_agreement,
 )
-
-from imogic_jax.rollout import make_rollout, stability_report
 
 BATCH = 16
 BLOCK_MASS = 2.04  # kg: the block and the armature of its slide joints
@@ -30,7 +30,7 @@ MIN_AGREEMENT = 14 / 16
 
 @pytest.fixture(scope="module")
 def task():
-    return optional_task("block_task1")
+    return make_task("block_task1")
 
 
 def run_both(task, params, initial_qpos):

@@ -5,10 +5,13 @@ import contextlib
 import logging
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
-from point_mass import GOAL
-from rollout_helpers import (
+
+from imogic_jax.rollout import make_rollout, rollout, stability_report
+from tests.rollout.point_mass import GOAL
+from tests.rollout.rollout_helpers import (
     BATCH,
     NUM_COMPONENTS,
     S_ATOL,
@@ -19,8 +22,6 @@ from rollout_helpers import (
     spring_dampers,
     success_agreement,
 )
-
-from imogic_jax.rollout import make_rollout, rollout, stability_report
 
 BACKENDS = ("native", "mjx")
 
@@ -139,7 +140,8 @@ def compilations():
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_second_call_does_not_compile(point_mass_task, contact_inputs, contact_results, backend):
+@pytest.mark.usefixtures("contact_results")  # the first call, which compiles
+def test_second_call_does_not_compile(point_mass_task, contact_inputs, backend):
     params, initial_qpos = contact_inputs
     shifted = initial_qpos + np.array([0.0, 0.01])
     fn = make_rollout(point_mass_task, backend=backend, num_rollouts=BATCH)
@@ -172,7 +174,7 @@ def test_native_engine_flags_a_simulation_that_mujoco_resets(point_mass_task, co
     mjWARN_BADQVEL) instead of letting it go non-finite; the engine must catch that."""
     params, initial_qpos = contact_inputs
     engine = make_rollout(point_mass_task, backend="native", num_rollouts=BATCH).engine
-    engine(params, initial_qpos)
+    engine(jax.tree.map(jnp.asarray, params), initial_qpos)  # validated, JAX's float
     batch = engine._batch
     batch.bind("qvel")[5] = 1e11
     warnings = batch.warning[:, :, 1].copy()

@@ -4,10 +4,10 @@ arm with its mesh peg at only ~4e3 physics steps/s)."""
 import jax
 import numpy as np
 import pytest
-from rollout_helpers import optional_task
 
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout import make_rollout
+from imogic_jax.tasks import make_task
 
 BATCH = 4
 HORIZON = 2
@@ -15,19 +15,19 @@ HORIZON = 2
 
 @pytest.fixture(scope="module")
 def task():
-    return optional_task("peg_in_hole")
+    return make_task("peg_in_hole")
 
 
 @pytest.fixture(scope="module")
 def inputs(task):
-    """Stiff-laterally, soft-vertically spring-dampers (REFERENCE.md section 6), critically
+    """Stiff-laterally, soft-vertically spring-dampers (they insert: docs/tasks.md), critically
     damped for the start's task-space inertia, with two mixture components each."""
     rng = np.random.default_rng(0)
     stiffness = np.array([1000.0, 1000.0, 50.0, 20.0, 20.0, 20.0]) * rng.uniform(
         0.5, 2.0, size=(BATCH, 1)
     )
     base_stiffness = np.einsum("bi,ij->bij", stiffness, np.eye(6))
-    inertia = np.diag(np.diag(task.initial_inertia))
+    inertia = np.diag(np.diag(np.asarray(task.start_observation().inertia)))
     base_damping = 2.0 * np.sqrt(inertia @ base_stiffness)
     params = IMogicParams(
         base_stiffness=base_stiffness,

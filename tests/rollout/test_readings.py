@@ -6,9 +6,11 @@ import mujoco.batch
 import numpy as np
 import pytest
 from mujoco import mjx
-from rollout_helpers import optional_task
 
-from imogic_jax.rollout.readings import BatchReader, readings_from_mjdata, readings_from_mjx
+from imogic_jax.rollout.mjx_engine import readings_from_mjx
+from imogic_jax.rollout.readings import BatchReader
+from imogic_jax.tasks import make_task
+from imogic_jax.tasks.base import readings_from_mjdata
 
 NUM_STATES = 6
 
@@ -24,12 +26,12 @@ def reference(task, qpos, qvel):
     readings = []
     for q, v in zip(qpos, qvel, strict=True):
         data.qpos[:], data.qvel[:] = q, v
-        readings.append(readings_from_mjdata(task.model, data, task.site_id, task.body_id))
+        readings.append(readings_from_mjdata(task.model, data, task.site_id))
     return jax.tree.map(lambda *x: np.stack(x), *readings)
 
 
 def get_task(name, point_mass_task):
-    return point_mass_task if name == "point_mass" else optional_task(name)
+    return point_mass_task if name == "point_mass" else make_task(name)
 
 
 @pytest.fixture(scope="module", params=["point_mass", "block_task1", "peg_in_hole"])

@@ -1,9 +1,9 @@
-"""`summarize` and `stability_report` on hand-made records (B = 2, T = 3)."""
+"""`summarize_records` and `stability_report` on hand-made records (B = 2, T = 3)."""
 
 import jax.numpy as jnp
 import numpy as np
 
-from imogic_jax.rollout import StepRecord, stability_report, summarize
+from imogic_jax.rollout import StepRecord, stability_report, summarize_records
 
 
 def records(healthy) -> StepRecord:
@@ -24,7 +24,7 @@ def records(healthy) -> StepRecord:
 
 
 def test_summary_of_healthy_rollouts():
-    result = summarize(records(np.ones((2, 4), bool)), decimation=2)
+    result = summarize_records(records(np.ones((2, 4), bool)), decimation=2)
     # The record at t = 0 carries no reward: 100 is left out.
     np.testing.assert_array_equal(result.total_return, [-6.0, -3.0])
     np.testing.assert_array_equal(result.reward_terms["distance"], [-6.0, -3.0])
@@ -42,7 +42,7 @@ def test_summary_of_healthy_rollouts():
 def test_summary_of_a_diverged_rollout():
     healthy = np.ones((2, 4), bool)
     healthy[1, 2] = False  # unhealthy at t = 2; a later healthy record does not revive it
-    result = summarize(records(healthy), decimation=1)
+    result = summarize_records(records(healthy), decimation=1)
     np.testing.assert_array_equal(result.diverged, [False, True])
     assert result.total_return[1] == -np.inf and result.reward_terms["distance"][1] == -np.inf
     assert not result.success[1] and result.final_error[1] == np.inf

@@ -3,9 +3,9 @@
 import jax
 import numpy as np
 import pytest
-from rollout_helpers import spring_dampers
 
 from imogic_jax.rollout import make_rollout, resolve_backend, rollout
+from tests.rollout.rollout_helpers import spring_dampers
 
 BATCH = 3
 

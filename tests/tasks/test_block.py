@@ -15,8 +15,8 @@ import pytest
 from mujoco import mjx
 
 from imogic_jax import policy
-from imogic_jax.rollout.readings import readings_from_mjdata
 from imogic_jax.tasks import Observation, make_task
+from imogic_jax.tasks.base import readings_from_mjdata
 from imogic_jax.tasks.block import GOAL, BlockInsertion, BlockReward
 
 MASS = 2.04  # kg: block 2 kg plus 0.04 armature per slide joint
@@ -112,7 +112,7 @@ def simulate(task, params_list, starts, holds=None):
 
     def control():
         readings = _stack(
-            [readings_from_mjdata(task.model, d, task.site_id, task.body_id) for d in datas]
+            [readings_from_mjdata(task.model, d, task.site_id) for d in datas]
         )
         ctrl, observation, value = step(params, holds, readings)
         values.append(np.asarray(value))
@@ -163,7 +163,7 @@ def test_observation(tasks):
     data = mujoco.MjData(task.model)
     data.qpos[:] = [0.25, -0.40]
     data.qvel[:] = [0.3, -0.2]
-    readings = readings_from_mjdata(task.model, data, task.site_id, task.body_id)
+    readings = readings_from_mjdata(task.model, data, task.site_id)
     observation = jax.jit(task.observe)(jax.tree.map(jnp.asarray, readings))
     assert [x.shape for x in observation] == [(2,), (2,), (2, 2)]
     np.testing.assert_allclose(observation.s, [0.25 - GOAL[0], -0.40 - GOAL[1]], atol=1e-6)
@@ -182,11 +182,18 @@ def test_reward_weights(tasks):
     at_goal = Observation(s=jnp.zeros(2), sd=jnp.zeros(2), inertia=jnp.eye(2))
     away = at_goal._replace(s=jnp.array([0.006, 0.008]))  # 10 mm off
     no_force = jnp.zeros(2)
-    assert task.reward(at_goal, no_force, jnp.array(False)) == 0.0
-    step = task.reward(away, no_force, jnp.array(False))
+    def reward(observation, is_final):
+        return sum(task.reward_terms(observation, no_force, jnp.array(is_final)).values())
+
+    assert reward(at_goal, False) == 0.0
+    step = reward(away, False)
     np.testing.assert_allclose(step, -(1e-4 + 2.0 * np.log(1e-4 / 1e-5 + 1.0)), rtol=1e-5)
-    np.testing.assert_allclose(task.reward(away, no_force, jnp.array(True)), 20.0 * step, rtol=1e-6)
-    with pytest.raises(ValueError, match="force_weight"):
+    np.testing.assert_allclose(reward(away, True), 20.0 * step, rtol=1e-6)
+    # log1p keeps the digits near the goal: 0.1 mm off, against the float64 value.
+    near = at_goal._replace(s=jnp.array([1e-4, 0.0], jnp.float32))
+    expected = -(1e-8 + 2.0 * np.log1p(1e-8 / 1e-5))
+    np.testing.assert_allclose(reward(near, False), expected, rtol=1e-6)
+    with pytest.raises(ValueError, match="BlockReward.force_weight"):
         BlockReward(force_weight=-1.0)
 
 

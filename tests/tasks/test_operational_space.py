@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from imogic_jax.rollout.readings import as_jax, readings_from_mjdata
 from imogic_jax.tasks import operational_space as osc
+from imogic_jax.tasks.base import as_jax, readings_from_mjdata
 from imogic_jax.tasks.peg import PegInHole
 
 
@@ -27,7 +27,7 @@ def readings_at(task, qpos, qvel=None):
     data.qpos[:] = qpos
     if qvel is not None:
         data.qvel[:] = qvel
-    return as_jax(readings_from_mjdata(task.model, data, task.site_id, task.body_id))
+    return as_jax(readings_from_mjdata(task.model, data, task.site_id))
 
 
 def random_goal(rng) -> osc.GoalFrame:
@@ -132,7 +132,7 @@ def test_zero_wrench_holds_the_arm_against_gravity(task):
     data.qpos[:] = task.initial_qpos()
     command = jax.jit(lambda r: task.command(r, task.observe(r), jnp.zeros(6)))
     for _ in range(50):
-        data.ctrl[:] = command(as_jax(readings_from_mjdata(model, data, task.site_id, task.body_id)))
+        data.ctrl[:] = command(as_jax(readings_from_mjdata(model, data, task.site_id)))
         for _ in range(task.timing.num_substeps):
             mujoco.mj_step(model, data)
     assert np.abs(data.qpos - task.initial_qpos()).max() < 1e-5

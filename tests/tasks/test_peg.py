@@ -14,15 +14,15 @@ import pytest
 from mujoco import mjx
 
 from imogic_jax import policy
-from imogic_jax.rollout.readings import as_jax, readings_from_mjdata, readings_from_mjx
+from imogic_jax.rollout.mjx_engine import readings_from_mjx
 from imogic_jax.tasks import make_task
-from imogic_jax.tasks.base import Observation
+from imogic_jax.tasks.base import Observation, as_jax, readings_from_mjdata
 from imogic_jax.tasks.peg import PegInHole, PegReward
 
 TIMESTEPS = (0.002, 0.001)
 
 # name: (translational stiffness (N/m), rotational stiffness (N m/rad), attractor in s).
-# The anisotropic springs are REFERENCE.md sec. 6's inserting policies; the isotropic one lands
+# The anisotropic springs insert the peg (docs/tasks.md); the isotropic one lands
 # the peg on the rim; "held_above" keeps it 10 cm above the table, away from the hole.
 POLICIES = {
     "lateral_1000": ((1000.0, 1000.0, 50.0), 20.0, (0.0, 0.0, 0.0)),
@@ -38,7 +38,7 @@ def spring_damper(task, translation, rotation) -> policy.IMogicParams:
     apparent inertia 1 / (Lambda^-1)_ii at the start (the inertia a force along axis i meets;
     Lambda_ii overstates it and its critical damping exceeds the 100 Hz hold's limit)."""
     stiffness = np.array([*translation, rotation, rotation, rotation])
-    apparent = 1.0 / np.diag(np.linalg.inv(task.initial_inertia))
+    apparent = 1.0 / np.diag(np.linalg.inv(task.start_observation().inertia))
     return policy.IMogicParams(
         base_stiffness=jnp.asarray(np.diag(stiffness), jnp.float32),
         base_damping=jnp.asarray(np.diag(2.0 * np.sqrt(stiffness * apparent)), jnp.float32),
@@ -70,7 +70,7 @@ def rollout(task, controller, params, target, qpos=None):
     target = jnp.zeros(6).at[:3].set(jnp.asarray(target, jnp.float32))
     record = {"observation": [], "wrench": [], "penetration": [], "contacts": []}
     for _ in range(task.timing.horizon):
-        readings = as_jax(readings_from_mjdata(model, data, task.site_id, task.body_id))
+        readings = as_jax(readings_from_mjdata(model, data, task.site_id))
         ctrl, observation, wrench = controller(readings, params, target)
         data.ctrl[:] = ctrl
         penetration, contacts = 0.0, 0
@@ -83,7 +83,7 @@ def rollout(task, controller, params, target, qpos=None):
         record["wrench"].append(np.asarray(wrench))
         record["penetration"].append(penetration)
         record["contacts"].append(contacts)
-    final = task.observe(as_jax(readings_from_mjdata(model, data, task.site_id, task.body_id)))
+    final = task.observe(as_jax(readings_from_mjdata(model, data, task.site_id)))
     record = {
         "observation": jax.tree.map(lambda *x: np.stack(x), *record["observation"]),
         "wrench": np.stack(record["wrench"]),
@@ -187,7 +187,7 @@ def test_mjx_accepts_the_model_and_reads_the_same_observation(task):
     data.qpos[:] = task.initial_qpos()
     data.qvel[:] = np.random.default_rng(0).normal(scale=0.3, size=7)
     expected = task.observe(
-        as_jax(readings_from_mjdata(task.model, data, task.site_id, task.body_id))
+        as_jax(readings_from_mjdata(task.model, data, task.site_id))
     )
     observe = jax.jit(
         lambda d: task.observe(readings_from_mjx(mjx_model, d, task.site_id, task.body_id))
@@ -204,7 +204,7 @@ def test_mjx_accepts_the_model_and_reads_the_same_observation(task):
 def test_shapes_and_dtypes(task):
     data = mujoco.MjData(task.model)
     data.qpos[:] = task.initial_qpos()
-    readings = as_jax(readings_from_mjdata(task.model, data, task.site_id, task.body_id))
+    readings = as_jax(readings_from_mjdata(task.model, data, task.site_id))
     observation = task.observe(readings)
     assert observation.s.shape == observation.sd.shape == (6,)
     assert observation.inertia.shape == (6, 6)
@@ -219,19 +219,23 @@ def test_shapes_and_dtypes(task):
 
 def test_initial_state_and_inertia(task):
     # The tip 10 cm to the side of and 5 cm above the rim (which is 30 mm above the goal).
-    np.testing.assert_allclose(task.initial_state, [0.0, 0.10, 0.08, 0.0, 0.0, 0.0], atol=1e-5)
-    inertia = task.initial_inertia
+    np.testing.assert_allclose(np.asarray(task.start_observation().s), [0.0, 0.10, 0.08, 0.0, 0.0, 0.0], atol=1e-5)
+    inertia = task.start_observation().inertia
     assert inertia.shape == (6, 6)
     np.testing.assert_allclose(inertia, inertia.T)
     assert np.linalg.eigvalsh(inertia).min() > 0
-    assert task.position_error(Observation(jnp.asarray(task.initial_state), None, None)) == (
+    assert task.position_error(Observation(jnp.asarray(np.asarray(task.start_observation().s)), None, None)) == (
         pytest.approx(np.hypot(0.10, 0.08), rel=1e-5)
     )
 
 
 def test_reward_terms_follow_the_authors_shape(task):
     default = task.reward_terms
-    task = make_task("peg_in_hole", reward=PegReward(force=0.0))
+    task = make_task("peg_in_hole", reward=PegReward(force_weight=0.0))
+    with pytest.raises(ValueError, match="PegReward.velocity_weight"):
+        PegReward(velocity_weight=float("nan"))
+    with pytest.raises(ValueError, match="PegReward.log_offset"):
+        PegReward(log_offset=0.0)
     observation = Observation(
         s=jnp.array([0.01, 0.0, 0.0, 0.1, 0.0, 0.0]), sd=jnp.full(6, 0.1), inertia=jnp.eye(6)
     )
@@ -246,9 +250,6 @@ def test_reward_terms_follow_the_authors_shape(task):
     np.testing.assert_allclose(final["position"], 20 * terms["position"], rtol=1e-6)
     np.testing.assert_allclose(final["rotation"], 20 * terms["rotation"], rtol=1e-6)
     assert final["velocity"] == terms["velocity"]
-    np.testing.assert_allclose(
-        task.reward(observation, wrench, jnp.asarray(True)), sum(final.values()), rtol=1e-6
-    )
     np.testing.assert_allclose(default(observation, wrench, False)["force"], -0.01 * 6, rtol=1e-6)
 
 
@@ -386,9 +387,9 @@ def test_sampled_initial_states_are_valid_and_deterministic(task):
     for q in qpos:
         data.qpos[:] = q
         observation = task.observe(
-            as_jax(readings_from_mjdata(task.model, data, task.site_id, task.body_id))
+            as_jax(readings_from_mjdata(task.model, data, task.site_id))
         )
-        offsets.append(np.asarray(observation.s) - task.initial_state)
+        offsets.append(np.asarray(observation.s) - np.asarray(task.start_observation().s))
     offsets = np.array(offsets)
     assert np.all(np.abs(offsets[:, :3]) <= np.asarray(task.start_half_size) + 1e-5)
     assert np.abs(offsets[:, :3]).max() > 0.005

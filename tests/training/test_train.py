@@ -10,8 +10,10 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from hydra.errors import ConfigCompositionException, MissingConfigException
 
-from experiments.train import compose_config
+from imogic_jax import deployment
+from imogic_jax.cli.train import compose_config
 from imogic_jax.training import checkpoint
 from imogic_jax.training.config import TrainConfig
 from imogic_jax.training.trainer import train
@@ -25,11 +27,9 @@ RECORD_KEYS = {
 QUIET = ["video=false"]
 
 
-make_config = compose_config
-
 
 def quiet_train(config: TrainConfig, run_dir: Path):
-    return train(config, run_dir, log=lambda line: None)
+    return train(config, run_dir, log=lambda _line: None)
 
 
 def latest_state(run_dir: Path):
@@ -43,13 +43,13 @@ def latest_state(run_dir: Path):
 @pytest.mark.parametrize("task", ["block_task1", "block_task2", "block_task3", "peg_in_hole"])
 def test_three_iterations_write_every_output(task, tmp_path, caplog):
     video = task == "block_task1"  # one task renders, where an offscreen OpenGL context exists
-    config = make_config(f"task={task}", "iterations=3", *([] if video else QUIET))
+    config = compose_config(f"task={task}", "iterations=3", *([] if video else QUIET))
     summary = quiet_train(config, tmp_path)
     lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
     records = [json.loads(line) for line in lines]
     assert [record["iteration"] for record in records] == [1, 2, 3]
     for record in records:
-        assert RECORD_KEYS <= set(record), RECORD_KEYS - set(record)
+        assert set(record) >= RECORD_KEYS, RECORD_KEYS - set(record)
         assert record["stability_violations"] == 0
         assert {"base_stiffness", "base_damping"} <= set(record["dof"])
         assert 0.0 <= record["success_rate"] <= 1.0
@@ -62,7 +62,7 @@ def test_three_iterations_write_every_output(task, tmp_path, caplog):
         assert key in stored
     assert stored["stability"]["violations"] == 0
     assert stored["stability"]["sampled_parameter_sets"] == 45
-    params, meta = checkpoint.load_policy(tmp_path)
+    params, meta = deployment.load_policy(tmp_path)
     assert meta["task"] == task and meta["K"] == config.K
     assert params.base_stiffness.shape == (meta["D"], meta["D"])
     for figure in ("learning_curve", "dof_growth", "exploration_std", "lyapunov", "impedance", "random_starts",
@@ -78,12 +78,12 @@ def test_three_iterations_write_every_output(task, tmp_path, caplog):
 
 def test_resume_after_an_interruption_equals_an_uninterrupted_run(tmp_path):
     uninterrupted, interrupted = tmp_path / "a", tmp_path / "b"
-    quiet_train(make_config("iterations=4", "figures=false", *QUIET), uninterrupted)
-    quiet_train(make_config("iterations=2", "figures=false", *QUIET), interrupted)
+    quiet_train(compose_config("iterations=4", "figures=false", *QUIET), uninterrupted)
+    quiet_train(compose_config("iterations=2", "figures=false", *QUIET), interrupted)
     # A kill between the metrics write and the checkpoint leaves a record that resume drops.
     with (interrupted / "metrics.jsonl").open("a") as file:
         file.write(json.dumps({"iteration": 3, "seed": 0}) + "\n")
-    quiet_train(make_config("iterations=4", "figures=false", "resume=true", *QUIET), interrupted)
+    quiet_train(compose_config("iterations=4", "figures=false", "resume=true", *QUIET), interrupted)
     iteration_a, state_a = latest_state(uninterrupted)
     iteration_b, state_b = latest_state(interrupted)
     assert iteration_a == iteration_b == 4
@@ -94,9 +94,9 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_run(tmp_path):
 
 
 def test_two_seeds_in_one_program_equal_two_single_seed_runs(tmp_path):
-    quiet_train(make_config("iterations=2", "num_seeds=2", "figures=false", *QUIET), tmp_path / "both")
-    quiet_train(make_config("iterations=2", "seed=0", "figures=false", *QUIET), tmp_path / "s0")
-    quiet_train(make_config("iterations=2", "seed=1", "figures=false", *QUIET), tmp_path / "s1")
+    quiet_train(compose_config("iterations=2", "num_seeds=2", "figures=false", *QUIET), tmp_path / "both")
+    quiet_train(compose_config("iterations=2", "seed=0", "figures=false", *QUIET), tmp_path / "s0")
+    quiet_train(compose_config("iterations=2", "seed=1", "figures=false", *QUIET), tmp_path / "s1")
     _, both = latest_state(tmp_path / "both")
     for index, name in enumerate(("s0", "s1")):
         _, single = latest_state(tmp_path / name)
@@ -107,70 +107,80 @@ def test_two_seeds_in_one_program_equal_two_single_seed_runs(tmp_path):
 
 
 def test_resume_refuses_missing_foreign_and_corrupted_checkpoints(tmp_path):
-    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint"):
-        quiet_train(make_config("iterations=1", "resume=true", *QUIET), tmp_path / "empty")
+    with pytest.raises(deployment.CheckpointError, match="no checkpoint"):
+        quiet_train(compose_config("iterations=1", "resume=true", *QUIET), tmp_path / "empty")
     run = tmp_path / "run"
-    quiet_train(make_config("iterations=1", "figures=false", *QUIET), run)
+    quiet_train(compose_config("iterations=1", "figures=false", *QUIET), run)
     metrics_before = (run / "metrics.jsonl").read_text()
-    with pytest.raises(checkpoint.CheckpointError, match="K=2"):
-        quiet_train(make_config("iterations=2", "K=2", "resume=true", *QUIET), run)
-    with pytest.raises(checkpoint.CheckpointError, match="task"):
-        quiet_train(make_config("iterations=2", "task=block_task2", "K=1", "resume=true", *QUIET), run)
-    with pytest.raises(checkpoint.CheckpointError, match="beta"):
-        quiet_train(make_config("iterations=2", "beta=3", "resume=true", *QUIET), run)
-    with pytest.raises(checkpoint.CheckpointError, match="already holds a run"):
-        quiet_train(make_config("iterations=2", *QUIET), run)
+    with pytest.raises(deployment.CheckpointError, match="K=2"):
+        quiet_train(compose_config("iterations=2", "K=2", "resume=true", *QUIET), run)
+    with pytest.raises(deployment.CheckpointError, match="task"):
+        quiet_train(compose_config("iterations=2", "task=block_task2", "K=1", "resume=true", *QUIET), run)
+    with pytest.raises(deployment.CheckpointError, match="beta"):
+        quiet_train(compose_config("iterations=2", "beta=3", "resume=true", *QUIET), run)
+    with pytest.raises(deployment.CheckpointError, match="already holds a run"):
+        quiet_train(compose_config("iterations=2", *QUIET), run)
     for path in (run / "checkpoints" / "1" / "state").rglob("*"):
         if path.is_file():
             path.write_bytes(b"\0" * 16)
-    with pytest.raises(checkpoint.CheckpointError, match="corrupted"):
-        quiet_train(make_config("iterations=2", "resume=true", *QUIET), run)
+    with pytest.raises(deployment.CheckpointError, match="corrupted"):
+        quiet_train(compose_config("iterations=2", "resume=true", *QUIET), run)
     assert (run / "metrics.jsonl").read_text() == metrics_before
 
 
 def test_resume_refuses_a_search_state_that_could_sample_unstable_parameters(tmp_path):
     from imogic_jax.training.trainer import Trainer
 
-    trainer = Trainer(make_config("iterations=2", *QUIET), tmp_path)
+    trainer = Trainer(compose_config("iterations=2", *QUIET), tmp_path)
     state = trainer.fresh_state()
-    damaged = state.search.base_stiffness._replace(mean=-state.search.base_stiffness.mean)
-    state = state._replace(search=state.search._replace(base_stiffness=damaged))
-    trainer.checkpointer.save(1, state, trainer.meta(state, 1))
-    with pytest.raises(checkpoint.CheckpointError, match="base_stiffness mean"):
-        quiet_train(make_config("iterations=2", "resume=true", *QUIET), tmp_path)
+    damaged = state.base_stiffness._replace(mean=-state.base_stiffness.mean)
+    state = state._replace(base_stiffness=damaged)
+    trainer.checkpointer.save(1, state, trainer.meta(state))
+    with pytest.raises(deployment.CheckpointError, match="base_stiffness mean"):
+        quiet_train(compose_config("iterations=2", "resume=true", *QUIET), tmp_path)
 
 
 @pytest.mark.parametrize(
-    "override,message",
+    "override,error,message",
     [
-        ("K=-1", "'K' = -1"),
-        ("beta=0", "'beta' = 0"),
-        ("num_elites=20", "'num_elites' = 20"),
-        ("init=random", "'init' = 'random'"),
-        ("backend=gpu", "backend"),
-        ("task=block_task9", "block_task9"),
-        ("foo=1", "foo"),
-        ("init_stiffness=null", "'init_stiffness' = None"),
-        ("init_attractors=[[0.1,0.2],[0.3,0.4]]", "'init_attractors'"),
+        ("K=-1", ValueError, "'K' = -1"),
+        ("beta=0", ValueError, "'beta' = 0"),
+        ("num_elites=20", ValueError, "'num_elites' = 20"),
+        ("init=random", ValueError, "'init' = 'random'"),
+        ("backend=gpu", MissingConfigException, "backend"),
+        ("task=block_task9", MissingConfigException, "block_task9"),
+        ("foo=1", ConfigCompositionException, "foo"),
+        ("init_stiffness=null", ValueError, "'init_stiffness' = None"),
+        ("init_attractors=[[0.1,0.2],[0.3,0.4]]", ValueError, "'init_attractors'"),
+        ("task.reward.force_weight=-1", ValueError, "BlockReward.force_weight"),
+        ("task.reward.bogus=1", ConfigCompositionException, "bogus"),
     ],
 )
-def test_bad_config_is_rejected_naming_the_key(override, message):
-    with pytest.raises(Exception, match=message):
-        make_config(override)
+def test_bad_config_is_rejected_naming_the_key(override, error, message):
+    with pytest.raises(error, match=message):
+        compose_config(override)
+
+
+def test_bad_peg_reward_weights_are_rejected_naming_the_key():
+    with pytest.raises(ValueError, match="PegReward.velocity_weight"):
+        compose_config("task=peg_in_hole", "task.reward.velocity_weight=-0.1")
 
 
 def test_attractor_waypoints_and_the_reaching_stiffness_enter_the_initial_state(tmp_path):
     from imogic_jax import search
+    from imogic_jax.impedance_design import reaching_stiffness
     from imogic_jax.training.trainer import Trainer
 
-    config = make_config("task=block_task2", "K=2", "init_attractors=[[0.3,-0.4],[-0.1,0.0]]", *QUIET)
+    config = compose_config("task=block_task2", "K=2", "init_attractors=[[0.3,-0.4],[-0.1,0.0]]", *QUIET)
     state = Trainer(config, tmp_path / "a").fresh_state()
-    np.testing.assert_allclose(state.search.attractor_mean[0], [0.3, -0.4, -0.1, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(state.attractor_mean[0], [0.3, -0.4, -0.1, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(state.best_params.attractors[0], [[0.3, -0.4], [-0.1, 0.0]], rtol=1e-6)
     with pytest.raises(ValueError, match="D = 2"):
-        Trainer(make_config("K=1", "init_attractors=[[0.1,0.2,0.3]]"), tmp_path / "b").fresh_state()
-    peg = Trainer(make_config("task=peg_in_hole", *QUIET), tmp_path / "c")
-    expected = search.reaching_stiffness(peg.task.initial_inertia, peg.task.timing.duration).diagonal()[:3]
-    mean = search.mean_params(jax.tree.map(lambda leaf: leaf[0], peg.fresh_state().search))
+        Trainer(compose_config("K=1", "init_attractors=[[0.1,0.2,0.3]]"), tmp_path / "b").fresh_state()
+    peg = Trainer(compose_config("task=peg_in_hole", *QUIET), tmp_path / "c")
+    inertia = peg.task.start_observation().inertia
+    expected = reaching_stiffness(inertia, peg.task.timing.duration).diagonal()[:3]
+    mean = search.mean_params(jax.tree.map(lambda leaf: leaf[0], peg.fresh_state()))
     np.testing.assert_allclose(np.diag(mean.base_stiffness)[:3], expected, rtol=1e-4)
 
 
@@ -199,9 +209,9 @@ def test_cli_multirun_makes_one_directory_per_job(tmp_path):
 
 
 def test_hold_stability_reports_every_seed_of_a_run(tmp_path, capsys):
-    from experiments import hold_stability
+    from imogic_jax.cli import hold_stability
 
-    quiet_train(make_config("iterations=1", "num_seeds=2", "figures=false", *QUIET), tmp_path / "run")
+    quiet_train(compose_config("iterations=1", "num_seeds=2", "figures=false", *QUIET), tmp_path / "run")
     assert hold_stability.main([str(tmp_path)]) == 0
     cells = [cell.strip() for cell in capsys.readouterr().out.splitlines()[-1].split("|")[1:-1]]
     assert cells[1] == "block_task1"

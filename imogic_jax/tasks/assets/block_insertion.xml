@@ -1,6 +1,6 @@
 <!--
   2-D block insertion of Khader et al. (section V-A), geometry from the authors' environment
-  files (REFERENCE.md section 3). A top-down view of the x-y plane: no gravity and no floor, so
+  files (docs/tasks.md). A top-down view of the x-y plane: no gravity and no floor, so
   the only forces on the block are the policy's, its joint damping and the walls' contacts.
 
   The block body sits at the world origin with one slide joint per axis: qpos = (x, y) of the
@@ -49,7 +49,7 @@
         on all 120 tried. The price of the softness: a 1 m/s impact sinks 2-3 mm in for a few
         ms, so a block that meets the wall face up to 1.5 mm misaligned at 0.5-1 m/s (3 mm at
         2 m/s) is pushed into the slot instead of jamming (4 ms: 1 mm and 2 mm). The authors'
-        10 ms / RK4 settings forgive far more (REFERENCE.md section 6). In a NumPy version of
+        10 ms / RK4 settings forgive far more (docs/tasks.md). In a NumPy version of
         the method (10 seeds), Task 1 reached a success rate of 0.70 with 8 ms and 0.39 with
         4 ms; Task 2 0.59 and 0.55.
       - solimp: impedance 0.95 rising to 0.995 within 0.1 mm of penetration. The default

@@ -1,5 +1,5 @@
 """Stable exploration (the paper's Fig. 8a claim): 1000 policies sampled from each task's initial
-search distribution never leave the region that their Lyapunov function allows.
+search distribution, as training builds it, never leave the region that their Lyapunov function allows.
 
 Phi(s) >= 1/2 s^T S0 s (every mixture term is >= 0) and V_t <= V_0 for a stable policy in a
 passive environment, so |s_t| <= sqrt(2 V_0 / lambda_min(S0)) along the whole rollout.
@@ -9,11 +9,11 @@ import jax
 import numpy as np
 import pytest
 
-from experiments.train import compose_config
 from imogic_jax import search
+from imogic_jax.cli.train import compose_config
 from imogic_jax.rollout import make_rollout
 from imogic_jax.tasks import make_task
-from imogic_jax.training.trainer import initial_search_state
+from imogic_jax.training.trainer import initial_state
 
 NUM_POLICIES = 1000
 # V may exceed V_0 by integration error: the bound allows 1e-3 V_0.
@@ -24,9 +24,7 @@ ENERGY_SLACK = 1e-3
 def test_sampled_policies_stay_inside_the_bound_implied_by_their_initial_energy(task_name):
     config = compose_config(f"task={task_name}", f"num_samples={NUM_POLICIES}")
     task = make_task(task_name, **config.task_options)
-    search_config = search.SearchConfig(num_components=config.K, dim=task.dim, num_samples=NUM_POLICIES,
-                                        num_elites=config.num_elites, block_diagonal=task.dim == 6)
-    state = initial_search_state(config, task, search_config)
+    state = initial_state(config, task)
     params, _ = search.ask(jax.random.PRNGKey(0), state, search.make_params(beta=config.beta))
     engine = make_rollout(task, backend="native", num_rollouts=NUM_POLICIES)
     rollouts = jax.device_get(engine(params, np.tile(task.initial_qpos(), (NUM_POLICIES, 1))))

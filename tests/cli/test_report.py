@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments import report
+from imogic_jax.cli import report
 
 REPO = Path(__file__).resolve().parents[2]
 ITERATIONS, NUM_SAMPLES = 10, 15
