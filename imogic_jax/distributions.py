@@ -51,13 +51,15 @@ Log-density and entropy are written so that no term grows with `nu` (Stirling re
 dof 1e7, where the textbook formula loses every digit.
 """
 
-import functools
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.special
 import numpy as np
-from jax.scipy.special import digamma, gammaln
+import scipy.special
+
+from imogic_jax.policy import namespace
 
 _FLOOR_IN_EPS = 32  # tau = 32 eps(dtype): see the module docstring
 _SERIES_THRESHOLD = 8.0  # Stirling series used for x >= 8 (truncation error < 1e-11)
@@ -75,28 +77,39 @@ def _as_float(mean, dof) -> tuple[jax.Array, jax.Array]:
     return mean, jnp.asarray(dof, mean.dtype)
 
 
-def _lgamma_remainder(x: jax.Array) -> jax.Array:
-    """Ln Gamma(x) - [(x - 1/2) ln x - x + ln(2 pi) / 2], O(1/x) (Abramowitz-Stegun 6.1.41)."""
+def _special(xp):
+    """Ln Gamma and psi of the namespace `xp` (SciPy's for NumPy)."""
+    module = scipy.special if xp is np else jax.scipy.special
+    return module.gammaln, module.digamma
+
+
+def _lgamma_remainder(x):
+    """The remainder ln Gamma(x) - [(x - 1/2) ln x - x + ln(2 pi) / 2], O(1/x) (A-S 6.1.41)."""
+    xp = namespace(x)
+    gammaln, _ = _special(xp)
     inv = 1.0 / x
     inv2 = inv * inv
     series = inv * (1 / 12 - inv2 * (1 / 360 - inv2 * (1 / 1260 - inv2 / 1680)))
-    direct = gammaln(x) - ((x - 0.5) * jnp.log(x) - x + 0.5 * jnp.log(2 * jnp.pi))
-    return jnp.where(x >= _SERIES_THRESHOLD, series, direct)
+    direct = gammaln(x) - ((x - 0.5) * xp.log(x) - x + 0.5 * xp.log(2 * xp.pi))
+    return xp.where(x >= _SERIES_THRESHOLD, series, direct)
 
 
-def _digamma_remainder(x: jax.Array) -> jax.Array:
+def _digamma_remainder(x):
     """psi(x) - [ln x - 1/(2x)], O(1/x^2) (Abramowitz-Stegun 6.3.18)."""
+    xp = namespace(x)
+    _, digamma = _special(xp)
     inv = 1.0 / x
     inv2 = inv * inv
     series = -inv2 * (1 / 12 - inv2 * (1 / 120 - inv2 * (1 / 252 - inv2 / 240)))
-    direct = digamma(x) - (jnp.log(x) - 0.5 * inv)
-    return jnp.where(x >= _SERIES_THRESHOLD, series, direct)
+    direct = digamma(x) - (xp.log(x) - 0.5 * inv)
+    return xp.where(x >= _SERIES_THRESHOLD, series, direct)
 
 
-def _half_dofs(dof: jax.Array, dim: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """A = nu/2, c_i = (i - 1)/2 and a_i = a - c_i, the arguments of Gamma_D(nu/2); (..., D)."""
+def _half_dofs(dof, dim: int) -> tuple:
+    """The arguments of Gamma_D(nu/2): a = nu/2, c_i = (i - 1)/2, a_i = a - c_i; (..., D)."""
+    xp = namespace(dof)
     a = 0.5 * dof[..., None]
-    c = 0.5 * jnp.arange(dim, dtype=dof.dtype)
+    c = 0.5 * xp.arange(dim, dtype=dof.dtype)
     return a, c, a - c
 
 
@@ -104,28 +117,29 @@ def _log_det(matrix: jax.Array) -> jax.Array:
     return 2.0 * jnp.sum(jnp.log(jnp.diagonal(jnp.linalg.cholesky(matrix), 0, -2, -1)), -1)
 
 
-def _entropy_unit_determinant(dof: jax.Array, dim: int) -> jax.Array:
+def _entropy_unit_determinant(dof, dim: int):
     """Wishart entropy for a mean with |mean| = 1: H(mean, nu) = (D+1)/2 ln|mean| + this.
 
     The closed form H = (D+1)/2 ln|W| + D(D+1)/2 ln 2 + ln Gamma_D(nu/2)
     - (nu-D-1)/2 psi_D(nu/2) + nu D/2 with W = mean/nu, after Stirling's series is substituted
     for ln Gamma and psi so that the O(nu ln nu) terms cancel analytically.
     """
+    xp = namespace(dof)
     a, c, a_i = _half_dofs(dof, dim)
     b = a - 0.5 * (dim + 1)  # (nu - D - 1) / 2
     e = 0.5 * dim - c  # (D - i + 1) / 2
     terms = (
-        e * jnp.log(a_i)
+        e * xp.log(a_i)
         + c
-        + 0.5 * jnp.log(2 * jnp.pi)
+        + 0.5 * xp.log(2 * xp.pi)
         + _lgamma_remainder(a_i)
         + 0.5 * b / a_i
         - b * _digamma_remainder(a_i)
     )
     return (
-        jnp.sum(terms, -1)
-        + 0.25 * dim * (dim - 1) * jnp.log(jnp.pi)
-        - 0.5 * dim * (dim + 1) * jnp.log(a[..., 0])
+        xp.sum(terms, -1)
+        + 0.25 * dim * (dim - 1) * xp.log(xp.pi)
+        - 0.5 * dim * (dim + 1) * xp.log(a[..., 0])
     )
 
 
@@ -253,28 +267,29 @@ def wishart_entropy(mean: jax.Array, dof: jax.Array) -> jax.Array:
     return 0.5 * (dim + 1) * _log_det(mean) + _entropy_unit_determinant(dof, dim)
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def entropy_gamma(dim: int, dof: jax.Array) -> jax.Array:
-    """The constant gamma = -d ln(nu) / dH of eq. (8), estimated as the authors do.
+def entropy_gamma(dim: int, dof) -> np.ndarray:
+    """The constant gamma = -d ln(nu) / dH of eq. (7b), estimated as the authors do.
 
     A finite difference with the mean held fixed: `gamma = -ln(nu2/nu1) / (H(nu2) - H(nu1))`
     with `nu1 = dof`, `nu2 = dof + 100`. The entropy difference does not depend on the mean.
     Values at `dof = D + 1`: 2.53, 0.83, 0.41, 0.12 for D = 1, 2, 3, 6; the limit for large
     `dof` is `4 / (D (D + 1))`.
 
-    Jitted (it is evaluated once per factor at initialisation), with `dim` static.
+    Evaluated in NumPy float64 (it is computed once per factor at initialisation): in float32
+    the entropy difference, some 1e-5 of the entropy at dof 1e7, keeps only a few digits, and
+    gamma came out 15 % high for D = 6 there.
 
     Args:
         dim: the Wishart dimension D (1 for the Gamma of a scalar).
-        dof: `(*batch,)` degrees of freedom `> D - 1`.
+        dof: `(*batch,)` degrees of freedom `> D - 1`, up to 1e7.
 
     Returns:
-        `(*batch,)` positive constants, float32 unless x64 is on.
+        `(*batch,)` positive float64 constants.
     """
-    dof = jnp.asarray(dof, jnp.result_type(float))
+    dof = np.asarray(dof, np.float64)
     entropy_drop = _entropy_unit_determinant(dof + _GAMMA_DOF_STEP, dim)
     entropy_drop = entropy_drop - _entropy_unit_determinant(dof, dim)
-    return -jnp.log1p(_GAMMA_DOF_STEP / dof) / entropy_drop
+    return -np.log1p(_GAMMA_DOF_STEP / dof) / entropy_drop
 
 
 def gamma_sample(

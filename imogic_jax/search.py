@@ -101,7 +101,7 @@ class SearchConfig:
 
     @property
     def block_dim(self) -> int:
-        """D = D / B, the dimension of each Wishart block."""
+        """The dimension d = D / B of each Wishart block."""
         return self.dim // self.num_blocks
 
 

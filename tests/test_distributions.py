@@ -165,6 +165,12 @@ def test_entropy_gamma_tends_to_four_over_d_d_plus_one(dim):
     assert float(distributions.entropy_gamma(dim, 1e5)) == pytest.approx(
         4 / (dim * (dim + 1)), rel=2e-3
     )
+    # At the top of the documented range (the dof bound 1e7) gamma is within O(1/dof) of the
+    # limit; in float32 it came out 2.097 (D = 1) and 0.109 (D = 6).
+    gammas = distributions.entropy_gamma(dim, np.array([1e6, 1e7]))
+    assert gammas.dtype == np.float64
+    np.testing.assert_allclose(gammas, 4 / (dim * (dim + 1)), rtol=1e-5)
+    assert abs(gammas[1] - 4 / (dim * (dim + 1))) < abs(gammas[0] - 4 / (dim * (dim + 1)))
 
 
 def test_entropy_difference_at_fixed_mean_does_not_depend_on_the_mean():

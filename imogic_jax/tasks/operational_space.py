@@ -97,7 +97,7 @@ def inverse_euler_rate_map(angles: Array) -> Array:
 
 
 def pose(readings: Readings, goal: GoalFrame) -> Array:
-    """S (6,): goal-frame position and XYZ Euler angles of the control site."""
+    """The pose s (6,): goal-frame position and XYZ Euler angles of the control site."""
     rotation_t = jnp.asarray(goal.rotation).T
     position = rotation_t @ (readings.site_pos - jnp.asarray(goal.position))
     return jnp.concatenate([position, euler_xyz(rotation_t @ readings.site_rot)])
@@ -151,7 +151,7 @@ def joint_torque(
     *,
     null_space_gain: float,
 ) -> Array:
-    """Tau (nv,) = J_A^T u + qfrc_bias - k_N M qd_N for a task-space wrench u (6,)."""
+    """The joint torque tau (nv,) = J_A^T u + qfrc_bias - k_N M qd_N for a task-space wrench u (6,)."""
     return (
         jacobian.T @ wrench
         + readings.bias

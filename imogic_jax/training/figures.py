@@ -142,7 +142,7 @@ def _factors(metrics_by_seed: MetricsBySeed, group: str) -> list[str]:
 
 
 def dof_growth(metrics_by_seed: MetricsBySeed) -> Figure:
-    """Ln of the Wishart degrees of freedom nu and the entropy per factor (Fig. 7c; Fig. 3)."""
+    """The ln of the Wishart degrees of freedom nu and the entropy per factor (Fig. 7c; Fig. 3)."""
     fig, (ax_dof, ax_entropy) = _figure(1, 2, width=10, height=3.8)
     for index, name in enumerate(_factors(metrics_by_seed, "dof")):
         iterations, dof = series(metrics_by_seed, "dof", name)
