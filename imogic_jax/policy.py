@@ -94,6 +94,33 @@ def potential(params: IMogicParams, s) -> Any:
     return 0.5 * s @ params.base_stiffness @ s + xp.sum(mixture)
 
 
+def potential_difference(params: IMogicParams, s, ds) -> Any:
+    """Phi(s + ds) - Phi(s), a scalar, without the cancellation of subtracting two potentials.
+
+    The quadratic part is ds^T S0 (s + ds / 2); component k contributes
+    -beta_k(s) expm1(-l_k (alpha_k'^2 - alpha_k^2) / 4) / l_k with alpha_k'^2 - alpha_k^2 =
+    (alpha_k' - alpha_k)(alpha_k' + alpha_k), and alpha_k' - alpha_k = ds^T S_k (2 s + ds - 2 mu_k)
+    wherever alpha_k is positive at both states. An energy observer adds these differences up
+    over thousands of control steps, where float32 differences of Phi would accumulate rounding.
+    """
+    xp = namespace(params, s, ds)
+    before = xp.einsum("ki,ki->k", xp.einsum("kij,j->ki", params.stiffness, s), s - 2.0 * params.attractors)
+    change = xp.einsum("ki,ki->k", xp.einsum("kij,j->ki", params.stiffness, ds), 2.0 * s + ds - 2.0 * params.attractors)
+    alpha, alpha_next = xp.maximum(0.0, before), xp.maximum(0.0, before + change)
+    alpha_step = xp.where((before > 0.0) & (before + change > 0.0), change, alpha_next - alpha)
+    beta, beta_next = (xp.exp(-params.sharpness * a**2 / 4.0) for a in (alpha, alpha_next))
+    exponent = params.sharpness * alpha_step * (alpha_next + alpha) / 4.0  # beta_next = beta exp(-exponent)
+    # Where beta_next > e beta the plain difference loses nothing (and expm1 could overflow).
+    close = -beta * xp.expm1(-xp.maximum(exponent, -1.0))
+    mixture = xp.where(exponent >= -1.0, close, beta - beta_next) / params.sharpness
+    return ds @ params.base_stiffness @ (s + 0.5 * ds) + xp.sum(mixture)
+
+
+def potential_gradient(params: IMogicParams, s) -> Any:
+    """Grad Phi(s) = S0 s + sum_k w_k S_k (s - mu_k), (D,): minus the wrench at rest."""
+    return -wrench(params, s, s * 0.0)
+
+
 def impedance(params: IMogicParams, s) -> tuple[Any, Any]:
     """Combined stiffness Sbar = S0 + sum_k w_k S_k and damping Dbar = D0 + sum_k w_k D_k.
 
