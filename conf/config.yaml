@@ -19,6 +19,10 @@ init_stiffness: 10.0    # mean base stiffness at initialisation (N/m, translatio
 init_damping: null      # null: critically damped for the task's inertia at the start
 init_rotation_stiffness: 4.0   # N m/rad, 6-D tasks
 init_attractors: null   # or K points [[x, y], ...] in the goal frame: the attractors' initial mean
+stability: hold         # hold: every sampled set passes eq. (6) and the hold certificate; continuous: eq. (6) (the paper)
+hold_margin: 2.0        # the certificate's upper damping bound holds at this multiple of the control period
+passivity: tank         # tank: the passivity layer gates the held wrench; off: the paper's controller
+tank_capacity: 5.0e-4   # the tank's start and largest level, as a fraction of V_0
 checkpoints_to_keep: 3
 deploy: mean            # policy stored for deployment: distribution mean, or best_elite
 num_random_starts: 5    # final policy evaluated from this many random initial states

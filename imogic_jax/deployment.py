@@ -1,12 +1,16 @@
-"""What a checkpoint deploys: the deterministic policy as JSON, and `load_policy`.
+"""What a checkpoint deploys: the deterministic policy as JSON, its certificate, `load_policy`.
 
 Every training checkpoint holds, beside the arrays of the search state, a JSON item `meta`
 with the schema version, task, K, D, the configuration and the policy to deploy as nested
-lists (see `imogic_jax.training.checkpoint`). Reading it needs no accelerator, no orbax and no
-training code, so that a robot's computer can load a policy with NumPy alone.
+lists (see `imogic_jax.training.checkpoint`), and what the hold certificate needs (`hold`: the
+control period, the physics step, the task's inertia samples and goal inertia) with the
+deployed policy's certificate and held radii (`certificate`). Reading it needs no accelerator,
+no orbax and no training code, so that a robot's computer can load a policy with NumPy alone.
 
-A loaded policy is checked against the stability conditions (`policy.is_stable`); one that
-fails is refused, so no code path runs unstable parameters from a file.
+A loaded policy is checked against the stability conditions (`policy.is_stable`) and, in
+float64, against the hold certificate at the rate it is to run at; one that fails either is
+refused (the latter unless the caller runs it behind the passivity layer), so no code path runs
+unstable parameters from a file.
 """
 
 import json
@@ -16,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from imogic_jax import policy
+from imogic_jax import hold, policy
 
-SCHEMA_VERSION = 2  # 2: the search state carries its best-so-far; shared reward weight names
+SCHEMA_VERSION = 3  # 2: the best-so-far in the search state, shared reward names; 3: the hold certificate
 CHECKPOINT_DIR = "checkpoints"
 META_ITEM = "meta"
 
@@ -67,6 +71,72 @@ def params_from_json(
     return params
 
 
+def hold_record(*, control_dt: float, num_substeps: int, inertia_samples, goal_inertia, plant_damping,
+                margin: float) -> dict[str, Any]:
+    """What the hold certificate of a task needs, JSON-ready (float64 lists).
+
+    Args:
+        control_dt: the control period T the policy was trained at (s).
+        num_substeps: physics steps per control period.
+        inertia_samples: `(N, D, D)` task-space inertias over the workspace.
+        goal_inertia: `(D, D)` the task-space inertia at the goal.
+        plant_damping: `(D, D)` the plant's task-space damping at the goal (for the radii).
+        margin: the local conditions' period over T.
+
+    Returns:
+        The `hold` item of a checkpoint's meta.
+    """
+    return {
+        "control_dt": float(control_dt),
+        "physics_step": float(control_dt) / int(num_substeps),
+        "margin": float(margin),
+        "inertia_samples": np.asarray(inertia_samples, np.float64).tolist(),
+        "goal_inertia": np.asarray(goal_inertia, np.float64).tolist(),
+        "plant_damping": np.asarray(plant_damping, np.float64).tolist(),
+    }
+
+
+def certify(params: policy.IMogicParams, record: Mapping[str, Any], *, control_dt: float | None = None
+            ) -> dict[str, Any]:
+    """The hold certificate (float64) and the held radii of one policy, JSON-ready.
+
+    Args:
+        params: one parameter set.
+        record: a `hold_record`.
+        control_dt: the period T' it is to run at (default: the record's); (C3l) is checked at
+            margin T', the physics step is the record's.
+
+    Returns:
+        `control_dt`, `upper_period`, `kappa`, `local_ratio`, `local_kappa` (each must be below
+        1 - hold.CERTIFICATE_TOLERANCE), `stable` (eq. (6)), `certified`, `failed` (the names of the
+        failed conditions), and `radii`: the spectral radii of the held loop linearised at the goal
+        on the side where every component is off (S0, D0) and on (H_0, D0), at T' and 2 T', with
+        the exact hold (zoh) and the simulator's substeps.
+    """
+    period = float(record["control_dt"] if control_dt is None else control_dt)
+    step = float(record["physics_step"])
+    inertia = np.asarray(record["goal_inertia"], np.float64)
+    params = policy.IMogicParams(*(np.asarray(leaf, np.float64) for leaf in params))
+    spec = hold.make_hold_spec(period, np.linalg.inv(np.asarray(record["inertia_samples"], np.float64)), inertia,
+                               upper_period=float(record["margin"]) * period, physics_step=min(step, period))
+    spec = hold.HoldSpec(*(np.asarray(leaf, np.float64) for leaf in spec))
+    result = hold.certificate(params, spec)
+    limit = 1.0 - hold.CERTIFICATE_TOLERANCE
+    values = {"kappa": float(result.kappa), "local_ratio": float(result.local_ratio),
+              "local_kappa": float(result.local_kappa)}
+    failed = ([] if bool(result.stable) else ["eq. (6)"]) + [
+        name for name, value in values.items() if not value <= limit]
+    plant = np.asarray(record["plant_damping"], np.float64)
+    radii = {}
+    for label, hold_period in (("T", period), ("2T", 2.0 * period)):
+        substeps = max(1, round(hold_period / step))
+        for method, count in (("zoh", None), ("substeps", substeps)):
+            goal = hold.goal_radii(params, inertia, hold_period, substeps=count, plant_damping=plant)
+            radii[f"{label}_{method}"] = {"inactive": float(goal.inactive), "active": float(goal.active)}
+    return {"control_dt": period, "upper_period": float(spec.upper_period), **values, "stable": bool(result.stable),
+            "certified": bool(result.certified), "failed": failed, "radii": radii}
+
+
 def checkpoint_directory(run_dir: Path) -> Path:
     """The checkpoints/ directory of a run directory (or the directory itself if it is one)."""
     run_dir = Path(run_dir)
@@ -97,30 +167,54 @@ def find_latest_meta(run_dir: Path) -> dict[str, Any]:
     return read_meta(directory, steps[-1])
 
 
-def load_policy(run_dir: Path, *, dtype=np.float32) -> tuple[policy.IMogicParams, dict[str, Any]]:
+def load_policy(run_dir: Path, *, control_dt: float | None = None, passivity: bool = False,
+                dtype=np.float32) -> tuple[policy.IMogicParams, dict[str, Any]]:
     """The deployable policy of a run's newest checkpoint, validated, and its meta item.
 
     Works on a machine without accelerators and without the run's device layout: only the
-    JSON item is read.
+    JSON item is read. The policy must satisfy eq. (6); and its hold certificate, recomputed in
+    float64 for the period it is to run at, must hold, unless `passivity` says that the caller
+    runs it behind the passivity layer (`imogic_jax.passivity`).
 
     Args:
         run_dir: a run directory, or its checkpoints/ directory.
+        control_dt: the control period (s) it is to run at; default the one it was trained at.
+        passivity: accept a policy the certificate rejects, for a loop with the passivity layer.
         dtype: the NumPy dtype of the returned leaves.
 
     Returns:
-        The parameters (NumPy leaves) and the meta item (task, K, D, config, ...).
+        The parameters (NumPy leaves) and the meta item (task, K, D, config, ...), whose
+        `certificate` is the one recomputed here.
+
+    Raises:
+        CheckpointError: naming what is missing, malformed, unstable, or the failed condition.
 
     Example:
         >>> params, meta = load_policy("outputs/block_task1/2026-12-15_10-00-00")  # doctest: +SKIP
-        >>> meta["task"], params.base_stiffness.shape  # doctest: +SKIP
-        ('block_task1', (2, 2))
+        >>> meta["task"], params.base_stiffness.shape, meta["certificate"]["certified"]  # doctest: +SKIP
+        ('block_task1', (2, 2), True)
     """
     meta = find_latest_meta(run_dir)
     try:
         stored, dim, num_components = meta["deploy_policy"], int(meta["D"]), int(meta["K"])
+        record = meta["hold"]
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(f"the newest checkpoint under {checkpoint_directory(run_dir)} lacks a valid "
                               f"{error} entry") from error
     if not isinstance(stored, Mapping):
         raise CheckpointError("the checkpoint's deploy_policy is not a mapping of parameter fields")
-    return params_from_json(stored, dim=dim, num_components=num_components, dtype=dtype), meta
+    params = params_from_json(stored, dim=dim, num_components=num_components, dtype=dtype)
+    if control_dt is not None and not (np.isfinite(control_dt) and control_dt > 0):
+        raise CheckpointError(f"control_dt = {control_dt!r} is not allowed; allowed: a finite period > 0 (s)")
+    try:
+        result = certify(params, record, control_dt=control_dt)
+    except (KeyError, TypeError, ValueError) as error:
+        raise CheckpointError(f"the checkpoint's hold item is malformed ({error})") from error
+    if not result["certified"] and not passivity:
+        conditions = ", ".join(f"{name} = {result[name]:.4g}" for name in result["failed"] if name in result)
+        raise CheckpointError(
+            f"the stored policy fails the hold certificate at a control period of {result['control_dt'] * 1e3:g} ms "
+            f"({', '.join(result['failed'])}{': ' + conditions if conditions else ''}; each must stay below "
+            f"{1 - hold.CERTIFICATE_TOLERANCE:g}): refusing to load it. Run it at a rate it is certified for, or "
+            "behind the passivity layer (passivity=True)")
+    return params, {**meta, "certificate": result}

@@ -10,11 +10,34 @@ import jax.numpy as jnp
 import numpy as np
 
 from imogic_jax import search
+from imogic_jax.hold import HoldSpec, certificate, make_hold_spec
 from imogic_jax.impedance_design import reaching_stiffness, structured_critical_damping
 from imogic_jax.tasks.base import Task
 from imogic_jax.validation import require
 
 INITS = ("informative", "uninformative")
+# The certificate's upper damping bound (C3l) is checked at this multiple of the control period.
+HOLD_MARGIN = 2.0
+
+
+def hold_spec(task: Task, *, margin: float = HOLD_MARGIN) -> HoldSpec:
+    """The hold certificate's spec for `task`.
+
+    (C1) and (C2l) at its control period T, (C1) over its inertia samples; (C3l) at `margin` T
+    with its goal inertia and physics step (`imogic_jax.hold`). ValueError for a task without
+    inertia samples or goal inertia.
+
+    Args:
+        task: the task.
+        margin: T_u / T, >= 1.
+
+    Returns:
+        The spec.
+    """
+    require(margin >= 1.0, "hold margin", margin, "a number >= 1 (the upper damping bound at margin x T)")
+    period = task.timing.control_dt
+    return make_hold_spec(period, np.linalg.inv(task.inertia_samples()), task.goal_inertia(),
+                          upper_period=margin * period, physics_step=period / task.timing.num_substeps)
 
 
 def initial_search_state(
@@ -30,6 +53,7 @@ def initial_search_state(
     sharpness_dof: float = search.DEFAULT_SHARPNESS_DOF,
     sharpness: float = search.DEFAULT_SHARPNESS,
     attractor_variance: float = search.DEFAULT_ATTRACTOR_VARIANCE,
+    hold: HoldSpec | None = None,
 ) -> search.SearchState:
     """The initial sampling distribution of a search on `task`.
 
@@ -52,6 +76,8 @@ def initial_search_state(
         sharpness_dof: informative only, the initial dof of every l_k.
         sharpness: the mean of every l_k.
         attractor_variance: uninformative only, the attractors' variance x I.
+        hold: with `config.stability == "hold"`, the spec the initial mean must pass (default
+            `hold_spec(task)`); a mean that fails raises ValueError naming the margins.
 
     Returns:
         The initial `SearchState`.
@@ -95,10 +121,18 @@ def initial_search_state(
             attractor_variance=attractor_variance,
             sharpness=sharpness,
         )
-    if attractors is None or config.num_components == 0:
-        return state
-    points = np.asarray(attractors, np.float32)
-    require(points.shape == (config.num_components, dim), "attractors (shape)", points.shape,
-            f"K = {config.num_components} points of D = {dim} coordinates (goal frame)")
-    state = state._replace(attractor_mean=jnp.asarray(points.reshape(-1)))
-    return state._replace(best_params=search.mean_params(state))
+    if attractors is not None and config.num_components > 0:
+        points = np.asarray(attractors, np.float32)
+        require(points.shape == (config.num_components, dim), "attractors (shape)", points.shape,
+                f"K = {config.num_components} points of D = {dim} coordinates (goal frame)")
+        state = state._replace(attractor_mean=jnp.asarray(points.reshape(-1)))
+        state = state._replace(best_params=search.mean_params(state))
+    if config.stability == "hold":
+        spec = hold_spec(task) if hold is None else hold
+        mean = certificate(search.mean_params(state), spec)
+        require(bool(mean.certified), "the initial distribution's mean",
+                f"kappa = {float(mean.kappa):.3g}, local ratio = {float(mean.local_ratio):.3g} at a hold of "
+                f"{float(spec.period) * 1e3:g} ms",
+                "kappa and the local ratio below 1 (the hold certificate): lower the initial stiffness or "
+                "damping, or use stability=continuous")
+    return state

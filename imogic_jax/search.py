@@ -36,7 +36,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from imogic_jax.arrays import Array
 from imogic_jax.distributions import entropy_gamma, wishart_entropy, wishart_sample
+from imogic_jax.hold import HoldSpec, certificate
 from imogic_jax.impedance_design import structured_critical_damping
 from imogic_jax.policy import IMogicParams, is_stable
 from imogic_jax.validation import is_int, is_number, require
@@ -44,6 +46,8 @@ from imogic_jax.validation import is_int, is_number, require
 # The positive-definite factors, named as the fields of `IMogicParams` they sample.
 FACTORS = ("base_stiffness", "base_damping", "stiffness", "damping", "sharpness")
 _BLOCK_DIM = 3  # 6-D arm: translation and rotation blocks
+STABILITY_MODES = ("hold", "continuous")
+_MEAN_SEARCH_STEPS = 10  # bisection steps of the mean safeguard
 _MAX_DOF_LIMIT = 1e7  # largest dof at which the samplers are tested positive definite
 
 # Defaults of the initialisers and of `make_params` (also those of the training configuration).
@@ -66,6 +70,12 @@ class SearchConfig:
         num_elites: N_e, with 1 <= N_e < N_s.
         block_diagonal: sample every 6x6 matrix as two independent 3x3 Wisharts (translation
             and rotation), as the authors do for the arm; only with dim == 6.
+        stability: what every sampled set satisfies. "hold": eq. (6) and the hold certificate
+            (`imogic_jax.hold`) at `SearchParams.hold`, by rejection (exact samples of the
+            distribution restricted to the certified set), and the distribution's mean stays
+            certified; "continuous": eq. (6) only, the paper's sampler.
+        max_draw_rounds: the rejection's cap: after this many rounds of draws without a
+            certified set for every member, `ask` marks the state exhausted (the trainer stops).
     """
 
     num_components: int
@@ -73,6 +83,8 @@ class SearchConfig:
     num_samples: int = 15
     num_elites: int = 3
     block_diagonal: bool = False
+    stability: str = "hold"
+    max_draw_rounds: int = 1000
 
     def __post_init__(self):
         require(
@@ -93,6 +105,10 @@ class SearchConfig:
             "SearchConfig.block_diagonal", self.block_diagonal,
             f"False, or True only with dim == 6 (got dim = {self.dim})",
         )
+        require(self.stability in STABILITY_MODES, "SearchConfig.stability", self.stability,
+                f"one of {STABILITY_MODES}")
+        require(is_int(self.max_draw_rounds) and self.max_draw_rounds >= 1, "SearchConfig.max_draw_rounds",
+                self.max_draw_rounds, "an integer >= 1")
 
     @property
     def num_blocks(self) -> int:
@@ -109,11 +125,12 @@ jax.tree_util.register_static(SearchConfig)
 
 
 class SearchParams(NamedTuple):
-    """Traced hyperparameters of `tell` (each a scalar; vmap adds a leading axis)."""
+    """Traced hyperparameters of `ask` and `tell` (vmap adds a leading axis)."""
 
     beta: jax.Array  # ()  exploitation rate beta > 0 of eq. (7b)
     attractor_variance_floor: jax.Array  # ()  added to the attractors' MLE covariance, x I
     max_dof: jax.Array  # ()  upper bound on every dof
+    hold: HoldSpec | None  # the hold certificate's period and mobility bound (stability="hold")
 
 
 def make_params(
@@ -121,6 +138,7 @@ def make_params(
     beta: float = 1.0,
     attractor_variance_floor: float = DEFAULT_ATTRACTOR_VARIANCE_FLOOR,
     max_dof: float = DEFAULT_MAX_DOF,
+    hold: HoldSpec | None = None,
 ) -> SearchParams:
     """Validated `SearchParams` from concrete values.
 
@@ -133,16 +151,21 @@ def make_params(
         max_dof: bound on every dof, which otherwise overflows to inf within about 20 iterations
             on log-shaped rewards (docs/method.md). It should exceed the initial dofs;
             at most 1e7, the range in which samples are tested positive definite.
+        hold: the hold certificate's spec (`hold.make_hold_spec`, or
+            `initialization.hold_spec(task)`), which a search with stability="hold" needs.
 
     Returns:
-        The parameters as float32 scalars.
+        The parameters (float32 leaves).
     """
     for name, value in (("beta", beta), ("attractor_variance_floor", attractor_variance_floor)):
         require(is_number(value) and value > 0, name, value, "a finite number > 0")
     require(is_number(max_dof) and 2.0 <= max_dof <= _MAX_DOF_LIMIT, "max_dof", max_dof,
              f"a number with 2 <= max_dof <= {_MAX_DOF_LIMIT:g}")
-    return SearchParams(*(jnp.asarray(value, jnp.float32)
-                          for value in (beta, attractor_variance_floor, max_dof)))
+    require(hold is None or isinstance(hold, HoldSpec), "hold", type(hold).__name__,
+            "None or a hold.HoldSpec (hold.make_hold_spec)")
+    return SearchParams(beta=jnp.asarray(beta, jnp.float32),
+                        attractor_variance_floor=jnp.asarray(attractor_variance_floor, jnp.float32),
+                        max_dof=jnp.asarray(max_dof, jnp.float32), hold=hold)
 
 
 class WishartFactor(NamedTuple):
@@ -166,6 +189,8 @@ class SearchState(NamedTuple):
     iteration: jax.Array  # ()  number of completed iterations (`tell` calls)
     best_return: jax.Array  # ()  best single return seen by `tell` (-inf before any finite one)
     best_params: IMogicParams  # the parameter set that achieved it (the mean before that)
+    draws: jax.Array  # ()  candidates the last `ask` drew (N_s when none was rejected)
+    exhausted: jax.Array  # ()  bool: the last `ask` hit max_draw_rounds; its population is NaN
     config: SearchConfig  # static
 
 
@@ -276,6 +301,8 @@ def _make_state(
         iteration=jnp.zeros((), jnp.int32),
         best_return=jnp.full((), -jnp.inf, jnp.float32),
         best_params=_mean_params(config, attractor_mean, factors),
+        draws=jnp.zeros((), jnp.int32),
+        exhausted=jnp.zeros((), bool),
         config=config,
     )
 
@@ -462,18 +489,69 @@ def ask(
 ) -> tuple[IMogicParams, SearchState]:
     """Samples a population from q(theta | Phi), eq. (8) (Alg. 1 line 4).
 
+    With `stability="continuous"` every member is one draw of the distribution. With "hold"
+    each member keeps drawing until its draw passes the hold certificate at `params.hold`
+    (rejection sampling: every member is an exact sample of the distribution restricted to the
+    certified set, and the acceptance rate estimates that set's probability). Round 0 draws
+    with `key` itself, so a population that needs no redraw equals the continuous sampler's.
+
     Args:
-        key: a PRNG key; one subkey for the attractors, one for the positive-definite factors.
+        key: a PRNG key; round r > 0 of the rejection draws with fold_in(key, r).
         state: the distribution.
-        params: unused (the distribution alone defines the samples); kept for the evosax
-            signature.
+        params: `params.hold` for the hold certificate (unused with "continuous").
 
     Returns:
         `IMogicParams` with a leading `(N_s,)` axis: base_stiffness, base_damping
         `(N_s, D, D)`, stiffness, damping `(N_s, K, D, D)`, attractors `(N_s, K, D)`, sharpness
-        `(N_s, K)`; every member passes `policy.is_stable`. The state, unchanged.
+        `(N_s, K)`; every member passes `policy.is_stable` (and with "hold", the certificate).
+        The state, with `draws` (the candidates drawn) and `exhausted` (the cap was hit: the
+        members without a certified draw are NaN, which every check refuses).
     """
-    del params
+    config = state.config
+    num = config.num_samples
+    first = _draw(key, state)
+    if config.stability == "continuous":
+        return first, state._replace(draws=jnp.asarray(num, jnp.int32), exhausted=jnp.asarray(False))
+    spec = _hold_spec(params)
+    certified = jax.vmap(lambda member: certificate(member, spec).certified)
+
+    def redraw(carry):
+        round_, population, accepted, draws = carry
+        candidates = _draw(jax.random.fold_in(key, round_), state)
+        take = ~accepted & certified(candidates)
+        population = jax.tree.map(lambda new, old: jnp.where(_rows(take, new), new, old), candidates, population)
+        return round_ + 1, population, accepted | take, draws + jnp.sum(~accepted)
+
+    def unfinished(carry):
+        round_, _, accepted, _ = carry
+        return (round_ < config.max_draw_rounds) & ~jnp.all(accepted)
+
+    start = (jnp.asarray(1), first, certified(first), jnp.asarray(num, jnp.int32))
+    _, population, accepted, draws = jax.lax.while_loop(unfinished, redraw, start)
+    population = jax.tree.map(lambda leaf: jnp.where(_rows(accepted, leaf), leaf, jnp.nan), population)
+    return population, state._replace(draws=draws, exhausted=~jnp.all(accepted))
+
+
+def _rows(mask: Array, leaf: Array) -> Array:
+    """`mask` (N,) shaped to select rows of `leaf` (N, ...)."""
+    return mask.reshape(mask.shape + (1,) * (leaf.ndim - 1))
+
+
+def _hold_spec(params: SearchParams) -> HoldSpec:
+    if params.hold is None:
+        raise ValueError("a search with SearchConfig.stability='hold' needs SearchParams.hold: "
+                         "make_params(hold=initialization.hold_spec(task)) (or hold.make_hold_spec), "
+                         "or SearchConfig(stability='continuous') for the paper's sampler")
+    return params.hold
+
+
+def mean_certificate(state: SearchState, params: SearchParams):
+    """The hold certificate of the distribution's mean (the policy a run deploys)."""
+    return certificate(mean_params(state), _hold_spec(params))
+
+
+def _draw(key: jax.Array, state: SearchState) -> IMogicParams:
+    """N_s independent draws of the distribution: the attractors and every factor."""
     config = state.config
     num = config.num_samples
     key_attractors, key_factors = jax.random.split(key)
@@ -482,11 +560,10 @@ def ask(
     )
     samples = _sample_factors(key_factors, {name: getattr(state, name) for name in FACTORS}, num)
     attractors = attractors.reshape(num, config.num_components, config.dim)
-    population = IMogicParams(
+    return IMogicParams(
         attractors=attractors,
         **{name: _as_params(name, matrices) for name, matrices in samples.items()},
     )
-    return population, state
 
 
 def _sample_factors(
@@ -541,6 +618,11 @@ def tell(
       (it counts iterations) and `metrics["update_skipped"]` is True.
     - Best-so-far: `best_return` and `best_params` take the population's best finite return and
       its parameter set when it beats `best_return` (as evosax's strategies keep theirs).
+    - With stability="hold", the mean safeguard: when the updated means (the deployed policy)
+      fail the hold certificate, every mean (the factors' and the attractors') moves only part
+      of the way from the old means, old + t (new - old) with the largest t in [0, 1] that a
+      bisection finds certified (the old means are; t = 0 keeps them). The factors are convex
+      in their means, so each stays SPD; the dof follow eq. (7b) unchanged.
 
     Args:
         population: the `IMogicParams` from `ask`, leading axis `(N_s,)`.
@@ -554,7 +636,8 @@ def tell(
         (factor -> entropy summed over components and blocks) of the new state, without the
         per-component factors when K = 0; `attractor_std` (mean of sqrt(diag(cov))) and
         `sharpness_std` (mean Gamma std over k), 0 when K = 0; `num_finite`;
-        `update_skipped`.
+        `update_skipped`; `acceptance_rate`, N_s over the candidates the `ask` of `population`
+        drew (1 with "continuous"); `mean_step`, the safeguard's t (1: the full update).
     """
     config = state.config
     attractor_size = config.num_components * config.dim
@@ -596,6 +679,7 @@ def tell(
         sharpness=factors["sharpness"],
     )
     skipped = num_finite == 0
+    updated, mean_step = _safeguard_mean(state, updated, params)
     new_state = jax.tree.map(lambda old, new: jnp.where(skipped, old, new), state, updated)
     # Best-so-far, as evosax keeps it: the best finite return of any `tell` and its parameters.
     finite_returns = jnp.where(finite, returns, -jnp.inf)
@@ -612,9 +696,41 @@ def tell(
         "return_elite": jnp.where(skipped, jnp.nan, return_elite),
         "num_finite": num_finite,
         "update_skipped": skipped,
+        "acceptance_rate": config.num_samples / jnp.maximum(state.draws, 1),
+        "mean_step": jnp.where(skipped, 1.0, mean_step),
         **_distribution_metrics(new_state),
     }
     return new_state, metrics
+
+
+def _safeguard_mean(old: SearchState, new: SearchState, params: SearchParams) -> tuple[SearchState, jax.Array]:
+    """The update with its means moved by the largest certified fraction t (see `tell`)."""
+    if old.config.stability == "continuous":
+        return new, jnp.ones(())
+    spec = _hold_spec(params)
+
+    def moved(fraction):
+        def mean(old_leaf, new_leaf):
+            return old_leaf + fraction * (new_leaf - old_leaf)
+
+        factors = {name: getattr(new, name)._replace(mean=mean(getattr(old, name).mean, getattr(new, name).mean))
+                   for name in FACTORS}
+        return new._replace(attractor_mean=mean(old.attractor_mean, new.attractor_mean),
+                            base_stiffness=factors["base_stiffness"], base_damping=factors["base_damping"],
+                            stiffness=factors["stiffness"], damping=factors["damping"],
+                            sharpness=factors["sharpness"])
+
+    def certified(fraction):
+        return certificate(mean_params(moved(fraction)), spec).certified
+
+    full = certified(jnp.ones(()))
+    low, high = jnp.zeros(()), jnp.ones(())
+    for _ in range(_MEAN_SEARCH_STEPS):
+        middle = 0.5 * (low + high)
+        ok = certified(middle)
+        low, high = jnp.where(ok, middle, low), jnp.where(ok, high, middle)
+    step = jnp.where(full, 1.0, low)
+    return jax.tree.map(lambda full_leaf, part: jnp.where(full, full_leaf, part), new, moved(low)), step
 
 
 def _update_factor(

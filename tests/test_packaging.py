@@ -24,8 +24,8 @@ MODULES = sorted(
 # Layers from the bottom; a module may import only from its own layer or those below.
 LAYERS = (
     ("imogic_jax.arrays", "imogic_jax.validation", "imogic_jax.runtime"),
-    ("imogic_jax.policy", "imogic_jax.distributions", "imogic_jax.impedance_design", "imogic_jax.search",
-     "imogic_jax.sampled_data", "imogic_jax.deployment"),
+    ("imogic_jax.policy", "imogic_jax.distributions", "imogic_jax.impedance_design", "imogic_jax.hold",
+     "imogic_jax.passivity", "imogic_jax.search", "imogic_jax.deployment"),
     ("imogic_jax.tasks", "imogic_jax.initialization"),
     ("imogic_jax.rollout",),
     ("imogic_jax.training",),

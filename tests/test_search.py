@@ -14,8 +14,9 @@ from imogic_jax import search
 from imogic_jax.impedance_design import critical_damping
 from imogic_jax.policy import is_stable
 
-SMALL = search.SearchConfig(num_components=1, dim=2)  # N_s = 15, N_e = 3
-ARM = search.SearchConfig(num_components=2, dim=6, block_diagonal=True)
+# The paper's sampler (eq. (6) only); tests/test_certified_search.py tests stability="hold".
+SMALL = search.SearchConfig(num_components=1, dim=2, stability="continuous")  # N_s = 15, N_e = 3
+ARM = search.SearchConfig(num_components=2, dim=6, block_diagonal=True, stability="continuous")
 PARAMS = search.make_params()
 
 ask = jax.jit(search.ask)
@@ -86,6 +87,8 @@ def beta_run():
         (dict(num_components=1, dim=2, num_elites=0), "num_elites"),
         (dict(num_components=1, dim=2, num_samples=15, num_elites=15), "num_elites"),
         (dict(num_components=1, dim=3, block_diagonal=True), "block_diagonal"),
+        (dict(num_components=1, dim=2, stability="discrete"), "stability"),
+        (dict(num_components=1, dim=2, max_draw_rounds=0), "max_draw_rounds"),
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(kwargs, field):
@@ -292,7 +295,7 @@ def test_block_diagonal_samples_have_no_coupling_and_tell_keeps_the_blocks():
 
 
 def test_no_components_work_end_to_end():
-    config = search.SearchConfig(num_components=0, dim=1)
+    config = search.SearchConfig(num_components=0, dim=1, stability="continuous")
     state = search.init_uninformative(config)
     population, _ = ask(jax.random.key(0), state, PARAMS)
     assert population.stiffness.shape == (15, 0, 1, 1) and population.sharpness.shape == (15, 0)

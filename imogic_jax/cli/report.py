@@ -34,14 +34,16 @@ from imogic_jax.training.records import SUMMARY_FILE, read_metrics
 
 REQUIRED_SUMMARY_KEYS = ("config", "seeds", "final_success_rate", "best_success_rate",
                          "iterations_to_80", "rollouts_to_80", "stability")
-STABILITY_KEYS = ("sampled_parameter_sets", "violations", "rollouts", "energy_rises", "diverged")
+STABILITY_KEYS = ("sampled_parameter_sets", "violations", "certificate_violations", "rollouts", "energy_rises",
+                  "diverged")
 
 COLUMNS = (
-    "task", "K", "beta", "init", "init_stiffness", "init_rotation_stiffness", "num_samples", "other", "seeds",
+    "task", "mode", "K", "beta", "init", "init_stiffness", "init_rotation_stiffness", "num_samples", "other", "seeds",
     "final_success_median", "final_success_min", "final_success_max", "best_success_median",
     "iterations_to_80_median", "rollouts_to_80_median", "seeds_reaching_80",
     "final_ln_dof_base_stiffness_median",
-    "sampled_parameter_sets", "stability_violations", "rollouts", "energy_rises", "diverged",
+    "sampled_parameter_sets", "stability_violations", "certificate_violations", "acceptance_rate_mean",
+    "rollouts", "energy_rises", "diverged", "gate_fraction_mean", "tank_min",
 )
 
 
@@ -53,6 +55,7 @@ class Configuration(NamedTuple):
     """What tells runs apart; seeds are pooled across runs of one configuration."""
 
     task: str
+    mode: str  # "stability / passivity": hold / tank (the defaults), continuous / off (the paper's)
     K: int | None
     beta: float | None
     init: str | None
@@ -106,7 +109,8 @@ def configuration_of(config: dict) -> Configuration:
     task = config.get("task")
     name = task.get("name") if isinstance(task, dict) else task
     return Configuration(
-        task=str(name), K=config.get("K"), beta=config.get("beta"), init=config.get("init"),
+        task=str(name), mode=f"{config.get('stability', 'continuous')} / {config.get('passivity', 'off')}",
+        K=config.get("K"), beta=config.get("beta"), init=config.get("init"),
         init_stiffness=_hashable(config.get("init_stiffness")),
         init_rotation_stiffness=config.get("init_rotation_stiffness") if name == "peg_in_hole" else None,
         num_samples=config.get("num_samples"),
@@ -121,7 +125,7 @@ def _other_settings(config: dict) -> str:
     """
     defaults = {field.name: field.default for field in dataclasses.fields(TrainConfig)}
     parts = []
-    for key in ("iterations", "num_elites", "init_damping"):
+    for key in ("iterations", "num_elites", "init_damping", "hold_margin", "tank_capacity"):
         if key in config and config[key] != defaults[key]:
             parts.append(f"{key}={_text(config[key])}")
     if config.get("init_attractors"):
@@ -214,8 +218,10 @@ def row_of(group: Group) -> dict[str, Any]:
     """The numbers of one configuration, named as in COLUMNS."""
     seeds = group.seeds
     final = np.array([seed.final_success for seed in seeds], dtype=float)
-    stability = {key: sum(summary["stability"].get(key, 0) for _, summary in group.runs)
-                 for key in STABILITY_KEYS}
+    stability = {key: _total([summary["stability"].get(key) for _, summary in group.runs]) for key in STABILITY_KEYS}
+    acceptance = [summary["stability"].get("acceptance_rate_mean") for _, summary in group.runs]
+    gate = [summary["stability"].get("gate_fraction_mean") for _, summary in group.runs]
+    tank = [summary["stability"].get("tank_min") for _, summary in group.runs]
     return {
         **group.configuration._asdict(),
         "seeds": len(seeds),
@@ -229,10 +235,24 @@ def row_of(group: Group) -> dict[str, Any]:
         "final_ln_dof_base_stiffness_median": _median_final_ln_dof(seeds, "base_stiffness"),
         "sampled_parameter_sets": stability["sampled_parameter_sets"],
         "stability_violations": stability["violations"],
+        "certificate_violations": stability["certificate_violations"],
+        "acceptance_rate_mean": _mean_or_none(acceptance),
         "rollouts": stability["rollouts"],
         "energy_rises": stability["energy_rises"],
         "diverged": stability["diverged"],
+        "gate_fraction_mean": _mean_or_none(gate),
+        "tank_min": min((value for value in tank if value is not None), default=None),
     }
+
+
+def _total(values: Sequence[int | None]) -> int | None:
+    """The sum, or None when some run did not report it."""
+    return None if any(value is None for value in values) else sum(values)  # type: ignore[arg-type]
+
+
+def _mean_or_none(values: Sequence[float | None]) -> float | None:
+    present = [value for value in values if value is not None]
+    return float(np.mean(present)) if present else None
 
 
 def _text(value: Any) -> str:
@@ -256,7 +276,7 @@ def _markdown_cells(row: dict[str, Any]) -> list[str]:
         return "never" if math.isinf(value) else f"{value:g}"
 
     return [
-        row["task"], _text(row["K"]), _text(row["beta"]), _text(row["init"]),
+        row["task"], row["mode"], _text(row["K"]), _text(row["beta"]), _text(row["init"]),
         _text(row["init_stiffness"]), _text(row["init_rotation_stiffness"]), _text(row["num_samples"]),
         row["other"], str(row["seeds"]),
         f"{_percent(row['final_success_median'])} ({_percent(row['final_success_min'])}-"
@@ -265,16 +285,22 @@ def _markdown_cells(row: dict[str, Any]) -> list[str]:
         f"{to_target(row['iterations_to_80_median'])} ({reached})",
         to_target(row["rollouts_to_80_median"]),
         _text(round(row["final_ln_dof_base_stiffness_median"], 2)),
-        str(row["sampled_parameter_sets"]), str(row["stability_violations"]), str(row["energy_rises"]),
-        str(row["diverged"]),
+        str(row["sampled_parameter_sets"]), str(row["stability_violations"]), _text(row["certificate_violations"]),
+        _fraction(row["acceptance_rate_mean"]), str(row["energy_rises"]), str(row["diverged"]),
+        _fraction(row["gate_fraction_mean"]),
     ]
 
 
+def _fraction(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
+
+
 MARKDOWN_HEADER = (
-    "task", "K", "β", "init", "init stiffness", "init rot. stiffness", "N_s", "other settings", "seeds",
-    "final success: median (min-max)",
+    "task", "stability / passivity", "K", "β", "init", "init stiffness", "init rot. stiffness", "N_s",
+    "other settings", "seeds", "final success: median (min-max)",
     "best success (median)", "iterations to 80% (seeds reaching)", "rollouts to 80%",
-    "ln ν(S⁰) final", "sampled sets", "violations", "energy rises", "diverged",
+    "ln ν(S⁰) final", "sampled sets", "eq. (6) violations", "certificate violations", "acceptance (mean)",
+    "energy rises", "diverged", "gate fraction (mean)",
 )
 
 
@@ -380,10 +406,13 @@ def write_markdown(groups: Sequence[Group], rows: Sequence[dict], figure_files: 
         "seeds of the first iteration whose success rate reached 80%, a seed that never did counting "
         "as never (so the median is *never* unless more than half of the seeds reached it). "
         "*ln ν(S⁰)*: degrees of freedom of the base-stiffness Wishart after the last iteration "
-        "(median over seeds). Stability columns are totals over all runs: parameter sets sampled, those "
-        "violating eq. (6), rollouts whose Lyapunov energy rose above its initial value by more than "
-        "0.1%, and rollouts that diverged (non-finite state: the 100 Hz sample-and-hold of very stiff or "
-        "very damped samples, which the continuous-time guarantee does not cover).",
+        "(median over seeds). *Stability / passivity*: hold / tank is the certified sampler with the "
+        "passivity layer (the defaults), continuous / off the paper's sampler and controller. Stability "
+        "columns are totals over all runs: parameter sets sampled, those violating eq. (6), those failing "
+        "the hold certificate at the control period (imogic_jax.hold), the certified sampler's mean "
+        "acceptance rate, rollouts whose Lyapunov energy rose above its initial value by more than 0.1%, "
+        "rollouts that diverged (non-finite state), and the mean fraction of control steps at which the "
+        "passivity layer's gate changed the wrench.",
     ]
     for figure_path, caption in figure_files:
         lines += ["", f"## {caption}", "", f"![{caption}]({figure_path.name})"]

@@ -11,11 +11,13 @@ does not import MJX; building an MJX rollout does.
 
 from imogic_jax.rollout.backends import BACKENDS, resolve_backend
 from imogic_jax.rollout.engines import RolloutFn, make_rollout, rollout
-from imogic_jax.rollout.step import StepRecord, control_step
+from imogic_jax.rollout.step import PASSIVITY_MODES, Layer, StepRecord, control_step
 from imogic_jax.rollout.summary import Rollouts, StabilityReport, stability_report, summarize_records
 
 __all__ = [
     "BACKENDS",
+    "PASSIVITY_MODES",
+    "Layer",
     "RolloutFn",
     "Rollouts",
     "StabilityReport",

@@ -9,6 +9,7 @@ import numpy as np
 
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.backends import resolve_backend
+from imogic_jax.rollout.step import DEFAULT_LAYER, Layer
 from imogic_jax.rollout.summary import Rollouts
 from imogic_jax.tasks.base import Task
 
@@ -98,6 +99,7 @@ def make_rollout(
     num_rollouts: int,
     decimation: int = 1,
     horizon: int | None = None,
+    layer: Layer = DEFAULT_LAYER,
 ) -> RolloutFn:
     """Builds the rollout function of `task` for a fixed batch size, once per configuration.
 
@@ -116,6 +118,8 @@ def make_rollout(
       num_rollouts: B, the batch size.
       decimation: keep every `decimation`-th state of the qpos, s and sd trajectories.
       horizon: number of control steps T; by default `task.timing.horizon`.
+      layer: the passivity layer (`Layer.from_mode`): the gate on by default; `Layer(gate=False)`
+        applies the policy's wrench unchanged (the paper's controller) and records its energy.
     """
     return _build(
         task,
@@ -123,21 +127,23 @@ def make_rollout(
         _positive_int("num_rollouts", num_rollouts),
         _positive_int("decimation", decimation),
         _positive_int("horizon", task.timing.horizon if horizon is None else horizon),
+        layer,
     )
 
 
 @functools.lru_cache(maxsize=32)
-def _build(task: Task, backend: str, num_rollouts: int, decimation: int, horizon: int):
+def _build(task: Task, backend: str, num_rollouts: int, decimation: int, horizon: int, layer: Layer):
     # Each engine's module is imported only when it is built: MJX is slow to import.
     engine: Engine
     if backend == "mjx":
         from imogic_jax.rollout.mjx_engine import MjxRollout
 
-        engine = MjxRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation)
+        engine = MjxRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation, layer=layer)
     else:
         from imogic_jax.rollout.native_engine import NativeRollout
 
-        engine = NativeRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation)
+        engine = NativeRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation,
+                               layer=layer)
     return RolloutFn(task, engine)
 
 
@@ -155,6 +161,7 @@ def rollout(
     backend: str = "auto",
     decimation: int = 1,
     horizon: int | None = None,
+    layer: Layer = DEFAULT_LAYER,
 ) -> Rollouts:
     """Every parameter set of a population from every initial state, as one flat batch.
 
@@ -165,6 +172,7 @@ def rollout(
       backend: as for `make_rollout`.
       decimation: as for `make_rollout`.
       horizon: as for `make_rollout`.
+      layer: as for `make_rollout`.
 
     Returns:
       Rollouts with leading axis P * E, population-major: index p * E + e is parameter set p
@@ -182,6 +190,7 @@ def rollout(
         num_rollouts=num_params * num_states,
         decimation=decimation,
         horizon=horizon,
+        layer=layer,
     )
     flat_params = jax.tree.map(lambda leaf: _repeat(leaf, num_states), params)
     return fn(flat_params, np.tile(qpos, (num_params, 1)))

@@ -12,7 +12,7 @@ from jax import lax
 from mujoco import mjx
 
 from imogic_jax.policy import IMogicParams
-from imogic_jax.rollout.step import StepRecord, control_step
+from imogic_jax.rollout.step import Layer, StepRecord, control_step, initial_tank
 from imogic_jax.rollout.summary import Rollouts, summarize_records
 from imogic_jax.tasks.base import Readings, Task
 
@@ -28,6 +28,7 @@ def readings_from_mjx(model: mjx.Model, data: mjx.Data, site_id: int, body_id: i
     data = mjx.crb(model, data)
     data = mjx.com_vel(model, data)
     data = mjx.rne(model, data)
+    data = mjx.passive(model, data)
     site_pos = data.site_xpos[site_id]
     jacp, jacr = mjx.jac(model, data, site_pos, jnp.asarray(body_id))
     return Readings(
@@ -39,13 +40,14 @@ def readings_from_mjx(model: mjx.Model, data: mjx.Data, site_id: int, body_id: i
         jacr=jacr.T,
         mass_matrix=mjx.full_m(model, data),
         bias=data.qfrc_bias,
+        passive=data.qfrc_passive,
     )
 
 
 class MjxRollout:
     """Rollouts of `task` for a fixed batch size on MJX; call with validated inputs."""
 
-    def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int):
+    def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int, layer: Layer):
         self.num_rollouts = num_rollouts
         model = mjx.put_model(task.model)
         template = mjx.make_data(model)
@@ -57,13 +59,14 @@ class MjxRollout:
         def one(params: IMogicParams, initial_qpos: jax.Array) -> StepRecord:
             start = template.replace(qpos=initial_qpos, qvel=jnp.zeros_like(template.qvel))
 
-            def evaluate(data, previous_wrench, is_final):
-                readings = readings_from_mjx(model, data, task.site_id, task.body_id)
-                return control_step(task, params, readings, previous_wrench, is_final)
+            def read(data):
+                return readings_from_mjx(model, data, task.site_id, task.body_id)
 
-            def control(carry, is_final):
-                data, previous_wrench, alive = carry
-                ctrl, wrench, record = evaluate(data, previous_wrench, is_final)
+            def control(carry, step):
+                data, previous_wrench, tank, alive = carry
+                is_first, is_final = step
+                ctrl, wrench, tank, record = control_step(
+                    task, layer, params, read(data), previous_wrench, tank, is_first, is_final)
                 alive = alive & record.healthy
                 # As MuJoCo's C engine does, a diverged simulation restarts from a finite state
                 # (its records stay unhealthy in `summarize_records`), so that NaNs do not keep the
@@ -75,10 +78,11 @@ class MjxRollout:
                 # readings, policy and task once (a separate final evaluation cost the peg
                 # ~30% more compile time).
                 data = lax.cond(is_final, lambda d: d, physics, data)
-                return (data, wrench, alive), record
+                return (data, wrench, tank, alive), record
 
-            carry = (start, jnp.zeros(task.dim, initial_qpos.dtype), jnp.asarray(True))
-            _, records = lax.scan(control, carry, jnp.arange(horizon + 1) == horizon)
+            carry = (start, jnp.zeros(task.dim, initial_qpos.dtype), initial_tank(task, read(start)), jnp.asarray(True))
+            steps = jnp.arange(horizon + 1)
+            _, records = lax.scan(control, carry, (steps == 0, steps == horizon))
             return records
 
         def batch(params: IMogicParams, initial_qpos: jax.Array) -> Rollouts:

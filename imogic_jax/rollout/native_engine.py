@@ -32,7 +32,7 @@ import numpy as np
 
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.readings import BatchReader
-from imogic_jax.rollout.step import StepRecord, control_step
+from imogic_jax.rollout.step import Layer, StepRecord, batched_control_step, initial_tank
 from imogic_jax.rollout.summary import Rollouts, summarize_records
 from imogic_jax.tasks.base import Task
 
@@ -46,7 +46,7 @@ class NativeRollout:
     from several threads at once.
     """
 
-    def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int):
+    def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int, layer: Layer):
         self.num_rollouts = num_rollouts
         self._horizon = horizon
         self._num_substeps = task.timing.num_substeps
@@ -55,27 +55,30 @@ class NativeRollout:
         self._reader = BatchReader(task.model, self._batch, task.site_id, task.body_id)
         self._qpos = self._batch.bind("qpos")
         self._ctrl = self._batch.bind("ctrl")
-        batched_step = jax.vmap(functools.partial(control_step, task), in_axes=(0, 0, 0, None))
+        batched_step = functools.partial(batched_control_step, task, layer)
+        batched_tank = jax.vmap(functools.partial(initial_tank, task))
 
-        def step(params, readings, previous_wrench, alive, t, records: StepRecord):
+        def step(params, readings, previous_wrench, tank, alive, t, records: StepRecord):
             # The records of all states live in (B, T + 1, ...) buffers, donated and updated in
             # place, so that the host loop neither keeps nor stacks per-step arrays.
-            ctrl, wrench, record = batched_step(params, readings, previous_wrench, t == horizon)
+            ctrl, wrench, tank, record = batched_step(params, readings, previous_wrench, tank, t == 0, t == horizon)
             record = record._replace(healthy=record.healthy & alive)
             records = jax.tree.map(lambda all_, one: all_.at[:, t].set(one), records, record)
-            return ctrl, wrench, records
+            return ctrl, wrench, tank, records
 
-        def empty_records(params, readings):
+        def empty_state(params, readings):
+            tank = batched_tank(readings)
             record = jax.eval_shape(
-                batched_step, params, readings, jnp.zeros((num_rollouts, task.dim)), True
-            )[2]
-            return jax.tree.map(
+                batched_step, params, readings, jnp.zeros((num_rollouts, task.dim)), tank, True, True
+            )[3]
+            records = jax.tree.map(
                 lambda leaf: jnp.zeros((num_rollouts, horizon + 1, *leaf.shape[1:]), leaf.dtype),
                 record,
             )
+            return tank, records
 
-        self.compiled_step = jax.jit(step, donate_argnums=5)
-        self._empty_records = jax.jit(empty_records)
+        self.compiled_step = jax.jit(step, donate_argnums=6)
+        self._empty_state = jax.jit(empty_state)
         self.compiled_summary = jax.jit(functools.partial(summarize_records, decimation=decimation))
 
     def _advance(self, alive: np.ndarray, warnings: np.ndarray) -> np.ndarray:
@@ -99,11 +102,11 @@ class NativeRollout:
         warnings = batch.warning[:, :, 1].copy()  # (nsim, mjNWARNING) counts since the reset
         alive = np.ones(self.num_rollouts, bool)
         readings = self._reader()
-        records = self._empty_records(params, readings)
+        tank, records = self._empty_state(params, readings)
         wrench = jnp.zeros((self.num_rollouts, self._dim), dtype)
         for t in range(self._horizon + 1):
-            ctrl, wrench, records = self.compiled_step(
-                params, readings, wrench, alive, np.int32(t), records
+            ctrl, wrench, tank, records = self.compiled_step(
+                params, readings, wrench, tank, alive, np.int32(t), records
             )
             if t < self._horizon:
                 # A diverged simulation is no longer stepped; its controls do not matter.

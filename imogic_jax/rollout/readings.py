@@ -58,7 +58,7 @@ class BatchReader:
         self._fields = {
             name: batch.bind(name)
             for name in (
-                "qpos", "qvel", "site_xpos", "site_xmat", "M", "qfrc_bias", "cdof", "subtree_com"
+                "qpos", "qvel", "site_xpos", "site_xmat", "M", "qfrc_bias", "qfrc_passive", "cdof", "subtree_com"
             )
         }
 
@@ -89,4 +89,5 @@ class BatchReader:
             jacr=jacr,
             mass_matrix=mass_matrix,
             bias=fields["qfrc_bias"].copy(),
+            passive=fields["qfrc_passive"].copy(),
         )

@@ -17,6 +17,13 @@ class Rollouts(NamedTuple):
     rollout gets the worst summaries (`total_return` and each `reward_terms` sum -inf,
     `success` False, `final_error`, `energy_*_max` and `force_max` +inf) and NaN in `s`, `sd`,
     `qpos` and `lyapunov` from the first unhealthy state on; the other rollouts are unaffected.
+
+    The passivity layer's record (`imogic_jax.passivity`): `energy_output` is the controller's
+    energy balance, the sum of (P1) over the rollout (the energy the held torques and the
+    potential put into the robot; negative: the controller dissipated); `tank_min` the lowest
+    tank level relative to V_0 (below 0: the environment made the prediction miss);
+    `gate_fraction` the fraction of the T applied wrenches the gate changed, and
+    `wrench_change_max` the largest relative change. Diverged rollouts get NaN there.
     """
 
     total_return: Array  # (B,)       sum over the T control steps of the reward
@@ -31,6 +38,10 @@ class Rollouts(NamedTuple):
     energy_step_max: Array  # (B,)    max_t (V_{t+1} - V_t)
     force_max: Array  # (B,)          max_t |u_t| over the T applied wrenches
     diverged: Array  # (B,)           bool
+    energy_output: Array  # (B,)      sum_t delta_t of (P1), J
+    tank_min: Array  # (B,)           min_t Z_t / V_0
+    gate_fraction: Array  # (B,)      mean over the T applied wrenches of `gate_acted`
+    wrench_change_max: Array  # (B,)  max_t |u_t - u_p,t| / |u_p,t|
 
 
 def summarize_records(records: StepRecord, *, decimation: int) -> Rollouts:
@@ -63,7 +74,15 @@ def summarize_records(records: StepRecord, *, decimation: int) -> Rollouts:
         energy_step_max=worst(jnp.max(jnp.diff(lyapunov, axis=1), axis=1), jnp.inf),
         force_max=worst(jnp.max(records.force[:, :-1], axis=1), jnp.inf),
         diverged=diverged,
+        energy_output=worst(jnp.sum(records.energy_output, axis=1), jnp.nan),
+        tank_min=worst(jnp.min(records.tank_level, axis=1) / _nonzero(records.lyapunov[:, 0]), jnp.nan),
+        gate_fraction=worst(jnp.mean(records.gate_acted[:, :-1], axis=1), jnp.nan),
+        wrench_change_max=worst(jnp.max(records.wrench_change[:, :-1], axis=1), jnp.nan),
     )
+
+
+def _nonzero(values: Array) -> Array:
+    return jnp.where(values != 0, values, 1.0)
 
 
 class StabilityReport(NamedTuple):

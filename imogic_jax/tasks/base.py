@@ -9,7 +9,8 @@ physics was stepped. Task methods act on one simulation; the engines `vmap` them
 
 import abc
 import dataclasses
-from typing import NamedTuple
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +18,7 @@ import mujoco
 import numpy as np
 
 from imogic_jax.arrays import Array
+from imogic_jax.passivity import HoldModel
 
 
 class Readings(NamedTuple):
@@ -30,6 +32,7 @@ class Readings(NamedTuple):
     jacr: Array  # (3, nv)       rotational Jacobian of the control site
     mass_matrix: Array  # (nv, nv) joint-space inertia M(q)
     bias: Array  # (nv,)         qfrc_bias: Coriolis, centrifugal and gravity forces
+    passive: Array  # (nv,)      qfrc_passive: joint damping and the plant's gravity compensation
 
 
 class Observation(NamedTuple):
@@ -75,6 +78,7 @@ def readings_from_mjdata(model: mujoco.MjModel, data: mujoco.MjData, site_id: in
         jacr=jacr,
         mass_matrix=mass_matrix,
         bias=data.qfrc_bias.copy(),
+        passive=data.qfrc_passive.copy(),
     )
 
 
@@ -100,6 +104,8 @@ class Task(abc.ABC):
     timing: Timing
     site_id: int
     body_id: int
+    # Constructor options for the starts of free-motion checks (contacts off), e.g. a wider disc.
+    free_motion_options: Mapping[str, Any] = {}
 
     @abc.abstractmethod
     def observe(self, readings: Readings) -> Observation:
@@ -137,6 +143,36 @@ class Task(abc.ABC):
 
         A start is invalid outside the workspace or inside an obstacle.
         """
+
+    def hold_model(self, readings: Readings, observation: Observation) -> HoldModel:
+        """The predicted joint displacement over one control period under a held wrench.
+
+        The passivity layer's gate needs it (`imogic_jax.passivity`).
+        """
+        raise NotImplementedError(f"task {self.name} has no hold model; the passivity layer needs one")
+
+    def applied_torque(self, ctrl: Array) -> Array:
+        """The joint torques (nv,) that controls `ctrl` (nu,) apply.
+
+        `ctrl` itself for one gear-1 motor per joint, as every task here has.
+        """
+        return ctrl
+
+    def inertia_samples(self) -> np.ndarray:
+        """Lambda(q) (N, D, D) at N configurations spread over the workspace.
+
+        The hold certificate's (C1) bounds the damping against these (`imogic_jax.hold`).
+        """
+        raise ValueError(f"task {self.name} has no inertia samples, which the hold certificate needs; "
+                         "use stability=continuous, or give the task inertia_samples and goal_inertia")
+
+    def goal_inertia(self) -> np.ndarray:
+        """Lambda (D, D) at the goal, where the certificate's local conditions linearise."""
+        raise ValueError(f"task {self.name} has no goal inertia, which the hold certificate needs")
+
+    def plant_damping(self) -> np.ndarray:
+        """The plant's own damping in task space at the goal (D, D), for the held radii; none."""
+        return np.zeros((self.dim, self.dim))
 
     @property
     def walls_in_goal_frame(self) -> list[Wall]:

@@ -22,6 +22,8 @@ import mujoco
 import numpy as np
 
 from imogic_jax.arrays import Array
+from imogic_jax.hold import substep_map
+from imogic_jax.passivity import HoldModel
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing, Wall
 from imogic_jax.tasks.rewards import RewardWeights, final_factor, force_cost, log_shaped_cost
 
@@ -78,6 +80,8 @@ class BlockInsertion(Task):
         checks).
     """
 
+    free_motion_options = {"start_radius": 0.3}  # free-motion checks start up to 0.3 m away
+
     def __init__(
         self,
         variant: int,
@@ -85,6 +89,7 @@ class BlockInsertion(Task):
         reward: BlockReward = BlockReward(),
         start_radius: float = 0.05,
         num_substeps: int | None = None,
+        contacts: bool = True,
     ):
         if isinstance(variant, bool) or variant not in START:
             raise ValueError(f"block insertion variant must be 1, 2 or 3, got {variant!r}")
@@ -98,6 +103,8 @@ class BlockInsertion(Task):
         elif not (isinstance(num_substeps, int) and num_substeps >= 1):
             raise ValueError(f"num_substeps must be a positive int, got {num_substeps!r}")
         spec.option.timestep = CONTROL_DT / num_substeps
+        if not contacts:  # free motion: the walls stay in the picture but nothing collides
+            spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         self.model = spec.compile()
 
         self.variant = variant
@@ -120,6 +127,43 @@ class BlockInsertion(Task):
             )
             for wall in WALLS
         }
+        # The hold model is exact: the slide joints are the axes of s, with a constant inertia
+        # (mass and armature) and joint damping, integrated as MuJoCo's implicitfast does.
+        data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, data)
+        self._inertia = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, data, self._inertia)
+        self._plant_damping = np.diag(self.model.dof_damping)
+        free, forced = substep_map(self._inertia, self._plant_damping, CONTROL_DT, num_substeps)
+        self._displacement_per_velocity = free[:2, 2:]
+        self._displacement_per_force = forced[:2]
+
+    @override
+    def hold_model(self, readings: Readings, observation: Observation) -> HoldModel:
+        """Exact in free motion: MuJoCo's five implicitfast substeps of the block."""
+        qvel = readings.qvel
+        dtype = qvel.dtype
+        return HoldModel(
+            drift=jnp.asarray(self._displacement_per_velocity, dtype) @ qvel,
+            response=jnp.asarray(self._displacement_per_force, dtype),
+            jacobian=jnp.eye(2, dtype=dtype),
+            torque_offset=jnp.zeros(2, dtype),
+        )
+
+    @override
+    def inertia_samples(self) -> np.ndarray:
+        """M = 2.04 I kg (block and armature), the same everywhere: (1, 2, 2)."""
+        return self._inertia[None].copy()
+
+    @override
+    def goal_inertia(self) -> np.ndarray:
+        """M = 2.04 I kg."""
+        return self._inertia.copy()
+
+    @override
+    def plant_damping(self) -> np.ndarray:
+        """The slide joints' damping, 1 N s/m per axis."""
+        return self._plant_damping.copy()
 
     @property
     @override

@@ -13,14 +13,26 @@ Jacobian J_A = [R_g^T J_p; T(phi)^-1 R_g^T J_r], where T maps Euler rates to the
 velocity expressed in the goal frame (sec. 3.6), and the task-space inertia is
 Lambda = (J_A M^-1 J_A^T)^-1 (sec. 7.8). The joint torque that applies a task-space wrench u is
 
-    tau = J_A^T u + qfrc_bias - k_N M qd_N,   qd_N = (I - Jbar J_A) qd,   Jbar = M^-1 J_A^T Lambda
+    tau = J_A^T u - k_N M qd_N,   qd_N = (I - Jbar J_A) qd,   Jbar = M^-1 J_A^T Lambda
 
-qfrc_bias is MuJoCo's C(q, qd) qd + g(q), so both gravity and the joint-space Coriolis and
-centrifugal forces are compensated. The last term damps the motion in the null space of J_A
-(the elbow's self-motion of a 7-DOF arm); it is projected with the dynamically consistent
-null-space projector (I - J_A^T Jbar^T), so it produces no task-space acceleration and leaves the
-task-space dynamics, and with them the Lyapunov argument, untouched. Scaled by M, its gain k_N
-is a decay rate (1/s) of the null-space velocity qd_N.
+with gravity compensated by the plant at every physics step (the model's `gravcomp`, as a
+torque-controlled arm compensates it itself at 1 kHz). The last term damps the motion in the
+null space of J_A (the elbow's self-motion of a 7-DOF arm); it is projected with the dynamically
+consistent null-space projector (I - J_A^T Jbar^T), so it produces no task-space acceleration.
+Scaled by M, its gain k_N is a decay rate (1/s) of the null-space velocity qd_N.
+
+Why gravity only, and not all of qfrc_bias = C(q, qd) qd + g(q). With gravity compensated, the
+arm in continuous time satisfies d/dt (1/2 qd^T M qd + Phi) = sd^T u + qd^T tau_N + dPhi/dt =
+-sd^T Dbar sd - k_N |qd_N|_M^2 <= 0: passive, with the joint-space kinetic energy (which bounds
+the task-space one from above). Compensating the Coriolis and centrifugal forces too adds
+qd^T C qd = 1/2 qd^T Mdot qd, of either sign, so that holding `qfrc_bias` is not passive even
+in continuous time; held for 10 ms, the gravity part of it also lags the arm. Measured on 20
+policies of the peg's initial distribution in free motion (MuJoCo, 2 s each; the energy balance
+V_{j+1} - V_j <= delta_j of `imogic_jax.passivity`): holding qfrc_bias broke the balance by up to
+2.8e-3 V_0 per control step, while gravity compensation by the plant kept every step's balance
+below -7e-8 V_0 (dissipative, as the semi-implicit integrator is), so the passivity layer's
+bound holds exactly in simulation. Holding the wrench and recomputing J_A(q)^T u at every
+physics step was not needed for that, and a 100 Hz torque interface could not do it.
 
 Euler-angle range: the branch with cos(phi_2) >= 0 is taken, phi_2 in [-pi/2, pi/2], continuous
 around phi = 0. As in Khader et al. (sec. V-B), the goal frame is oriented like the control site
@@ -151,9 +163,5 @@ def joint_torque(
     *,
     null_space_gain: float,
 ) -> Array:
-    """The joint torque tau (nv,) = J_A^T u + qfrc_bias - k_N M qd_N for a task-space wrench u (6,)."""
-    return (
-        jacobian.T @ wrench
-        + readings.bias
-        + null_space_damping(readings, jacobian, inertia, gain=null_space_gain)
-    )
+    """The joint torque tau (nv,) = J_A^T u - k_N M qd_N for a task-space wrench u (6,)."""
+    return jacobian.T @ wrench + null_space_damping(readings, jacobian, inertia, gain=null_space_gain)

@@ -13,10 +13,12 @@ from pathlib import Path
 from typing import override
 
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 import mujoco
 import numpy as np
 
 from imogic_jax.arrays import Array
+from imogic_jax.passivity import HoldModel
 from imogic_jax.tasks import operational_space
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing
 from imogic_jax.tasks.rewards import RewardWeights, final_factor, force_cost, log_shaped_cost
@@ -81,6 +83,7 @@ class PegInHole(Task):
         reward: PegReward = PegReward(),
         timestep: float = 0.002,
         null_space_gain: float = 10.0,
+        contacts: bool = True,
     ):
         num_substeps = round(self.control_dt / timestep) if timestep > 0.0 else 0
         if not 0.0 < timestep <= 0.002 or abs(num_substeps * timestep - self.control_dt) > 1e-12:
@@ -93,6 +96,8 @@ class PegInHole(Task):
         self.null_space_gain = null_space_gain
         self.model = mujoco.MjModel.from_xml_path(str(ASSET))
         self.model.opt.timestep = timestep
+        if not contacts:  # free motion: the hole and the table stay in the picture, nothing collides
+            self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         self.dim = 6
         self.timing = Timing(
             control_dt=self.control_dt, num_substeps=num_substeps, horizon=self.horizon
@@ -120,6 +125,7 @@ class PegInHole(Task):
         self._start_tip = rim + self.goal.rotation @ np.asarray(self.start_offset)
         self._initial_qpos = self.solve_ik(self._start_tip, start=np.asarray(self.rest_posture))
         self.validate_initial_qpos(self._initial_qpos)
+        self._inertia_samples: np.ndarray | None = None
 
     # ---- the policy's interface -------------------------------------------------------------
 
@@ -130,11 +136,53 @@ class PegInHole(Task):
 
     @override
     def command(self, readings: Readings, observation: Observation, wrench: Array) -> Array:
-        """Motor controls (nu = nv, gear 1): tau = J_A^T u + qfrc_bias - k_N M qd_N."""
+        """Motor controls (nu = nv, gear 1): tau = J_A^T u - k_N M qd_N (gravity: the plant's)."""
         jacobian = operational_space.analytic_jacobian(readings, self.goal, observation.s[3:])
         return operational_space.joint_torque(
             readings, jacobian, observation.inertia, wrench, null_space_gain=self.null_space_gain
         )
+
+    @override
+    def hold_model(self, readings: Readings, observation: Observation) -> HoldModel:
+        """First order with M(q) frozen over the period.
+
+        dq = T qd + (T^2 / 2) M^-1 (tau - bias + passive), tau = J_A^T u + tau_N; the gate's
+        misprediction is O(T^3), and the tank books it.
+        """
+        jacobian = operational_space.analytic_jacobian(readings, self.goal, observation.s[3:])
+        null_space = operational_space.null_space_damping(
+            readings, jacobian, observation.inertia, gain=self.null_space_gain)
+        period = self.control_dt
+        factor = jsl.cho_factor(readings.mass_matrix)
+        acceleration = jsl.cho_solve(factor, null_space - readings.bias + readings.passive)
+        return HoldModel(
+            drift=period * readings.qvel + 0.5 * period**2 * acceleration,
+            response=0.5 * period**2 * jsl.cho_solve(factor, jacobian.T),
+            jacobian=jacobian,
+            torque_offset=null_space,
+        )
+
+    @override
+    def inertia_samples(self) -> np.ndarray:
+        """Lambda(q) (33, 6, 6) at the start and at 32 configurations in the workspace box.
+
+        The tip is uniform in the box, the peg pointing down (IK); computed once, on first use,
+        in about 1 s.
+        """
+        if self._inertia_samples is None:
+            rng = np.random.default_rng(0)
+            offsets = rng.uniform(self.workspace_low, self.workspace_high, size=(32, 3))
+            targets = self.goal.position + offsets @ np.asarray(self.goal.rotation).T
+            configurations = [self.initial_qpos(), *(self.solve_ik(target) for target in targets)]
+            self._inertia_samples = np.array([np.asarray(self.observation_at(q).inertia, np.float64)
+                                              for q in configurations])
+        return self._inertia_samples.copy()
+
+    @override
+    def goal_inertia(self) -> np.ndarray:
+        """Lambda with the tip at the goal (the hole's bottom), pointing down (IK)."""
+        goal_qpos = self.solve_ik(np.asarray(self.goal.position))
+        return np.asarray(self.observation_at(goal_qpos).inertia, np.float64)
 
     @override
     def reward_terms(

@@ -15,7 +15,8 @@ import jax
 import numpy as np
 
 from imogic_jax import policy
-from imogic_jax.rollout import Rollouts, make_rollout
+from imogic_jax.rollout import Layer, Rollouts, make_rollout
+from imogic_jax.rollout.step import DEFAULT_LAYER
 from imogic_jax.tasks import Task
 from imogic_jax.training import figures, video
 from imogic_jax.training.config import TrainConfig
@@ -103,6 +104,7 @@ def run_summary(config: TrainConfig, metrics_by_seed: MetricsBySeed, evaluation:
             "energy_rises": sum(record["energy_rises"] for record in all_records),
             "diverged": sum(record["diverged"] for record in all_records),
             "energy_increase_max": max(record["energy_increase_max"] for record in all_records),
+            **_certificate_and_layer_totals(all_records),
         },
         "deployed_policy": evaluation,
         "training_wall_s": sum(record["wall_s"] for record in metrics_by_seed[config.seed]),
@@ -112,20 +114,39 @@ def run_summary(config: TrainConfig, metrics_by_seed: MetricsBySeed, evaluation:
     }
 
 
+def _certificate_and_layer_totals(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The certified sampler's and the passivity layer's record over a run's metrics."""
+    def values(key):
+        return [record[key] for record in records if record.get(key) is not None]
+
+    counts = values("certificate_violations")
+    return {
+        "certificate_violations": sum(counts) if len(counts) == len(records) else None,
+        "acceptance_rate_min": min(values("acceptance_rate"), default=None),
+        "acceptance_rate_mean": float(np.mean(values("acceptance_rate"))) if values("acceptance_rate") else None,
+        "mean_step_min": min(values("mean_step"), default=None),
+        "gate_fraction_mean": float(np.mean(values("gate_fraction"))) if values("gate_fraction") else None,
+        "gate_fraction_max": max(values("gate_fraction"), default=None),
+        "tank_min": min(values("tank_min"), default=None),
+        "energy_output_max": max(values("energy_output_max"), default=None),
+    }
+
+
 def rollouts_from_starts(task: Task, params: policy.IMogicParams, *, backend: str, num_random_starts: int,
-                         seed: int) -> Rollouts:
+                         seed: int, layer: Layer = DEFAULT_LAYER) -> Rollouts:
     """One parameter set from the nominal start (rollout 0) and from random starts (1, 2, ...)."""
     rng = np.random.default_rng(seed)
     starts = np.concatenate([task.initial_qpos()[None], task.sample_initial_qpos(rng, num_random_starts)])
-    engine = make_rollout(task, backend=backend, num_rollouts=len(starts))
+    engine = make_rollout(task, backend=backend, num_rollouts=len(starts), layer=layer)
     batch = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], len(starts), axis=0), params)
     return jax.device_get(engine(batch, starts))
 
 
-def evaluate_deployed(rollouts: Rollouts, kind: str) -> dict[str, Any]:
-    """summary.json's `deployed_policy` from `rollouts_from_starts`' rollouts."""
+def evaluate_deployed(rollouts: Rollouts, kind: str, certificate: dict[str, Any] | None = None) -> dict[str, Any]:
+    """summary.json's `deployed_policy` from `rollouts_from_starts`' rollouts and its certificate."""
     return {
         "kind": kind,
+        "certificate": certificate,
         "success_from_nominal_start": bool(rollouts.success[0]),
         "final_error_from_nominal_start_m": float(rollouts.final_error[0]),
         "return_from_nominal_start": float(rollouts.total_return[0]),
@@ -134,7 +155,7 @@ def evaluate_deployed(rollouts: Rollouts, kind: str) -> dict[str, Any]:
 
 
 def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogicParams, *,
-           wall_s: float) -> dict[str, Any]:
+           wall_s: float, certificate: dict[str, Any] | None = None) -> dict[str, Any]:
     """Evaluates the deployed policy, draws the figures and the video, writes summary.json.
 
     Args:
@@ -143,14 +164,15 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
         task: the task.
         deploy: the deployed parameter set (one set, no batch axis).
         wall_s: the training's wall time so far (s).
+        certificate: the deployed policy's hold certificate (`deployment.certify`), if any.
 
     Returns:
         summary.json's content.
     """
     tick = time.perf_counter()
     run_dir = Path(run_dir)
-    rollouts = rollouts_from_starts(task, deploy, backend=config.backend,
-                                    num_random_starts=config.num_random_starts, seed=config.seed)
+    rollouts = rollouts_from_starts(task, deploy, backend=config.backend, num_random_starts=config.num_random_starts,
+                                    seed=config.seed, layer=Layer.from_mode(config.passivity, config.tank_capacity))
     metrics_by_seed = read_metrics(run_dir)
     if config.figures:
         draw_figures(run_dir / FIGURES_DIR, task, metrics_by_seed[config.seed], metrics_by_seed, deploy, rollouts,
@@ -158,7 +180,7 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
     if config.video:
         video.render_rollout(task.model, np.asarray(rollouts.qpos[0]), run_dir / FIGURES_DIR / "rollout.gif",
                              fps=round(1.0 / task.timing.control_dt), camera="overview")
-    summary = run_summary(config, metrics_by_seed, evaluate_deployed(rollouts, config.deploy),
+    summary = run_summary(config, metrics_by_seed, evaluate_deployed(rollouts, config.deploy, certificate),
                           wall_s + time.perf_counter() - tick)
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     return summary

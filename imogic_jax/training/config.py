@@ -10,8 +10,9 @@ from collections.abc import Mapping
 from typing import Any
 
 from imogic_jax import search
-from imogic_jax.initialization import INITS
+from imogic_jax.initialization import HOLD_MARGIN, INITS
 from imogic_jax.rollout.backends import BACKENDS
+from imogic_jax.rollout.step import DEFAULT_TANK_CAPACITY, PASSIVITY_MODES
 from imogic_jax.tasks import TASK_NAMES, task_options
 from imogic_jax.validation import is_int, is_number, reject_unknown, require
 
@@ -38,6 +39,7 @@ class AlgoConfig:
     sharpness_dof: float = search.DEFAULT_SHARPNESS_DOF  # the authors' value for l_k
     sharpness: float = search.DEFAULT_SHARPNESS  # mean of l_k at initialisation
     attractor_variance: float = search.DEFAULT_ATTRACTOR_VARIANCE  # uninformative init: attractors' cov., x I
+    max_draw_rounds: int = 1000  # the certified sampler's cap on rounds of redraws
 
     def __post_init__(self):
         """Checks every value; raises ValueError naming the key."""
@@ -48,6 +50,8 @@ class AlgoConfig:
         for key in ("informative_dof", "sharpness_dof"):
             value = getattr(self, key)
             _require(value < self.max_dof, f"algo.{key}", value, f"below algo.max_dof = {self.max_dof}")
+        _require(is_int(self.max_draw_rounds) and self.max_draw_rounds >= 1, "algo.max_draw_rounds",
+                 self.max_draw_rounds, "an integer >= 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +74,10 @@ class TrainConfig:
     init_rotation_stiffness: float = 4.0  # N m/rad, 6-D tasks only (the authors' value)
     init_attractors: tuple[tuple[float, ...], ...] | None = None  # K points (goal frame): attractor mean
     backend: str = "auto"
+    stability: str = "hold"  # hold: eq. (6) and the hold certificate (imogic_jax.hold); continuous: eq. (6)
+    hold_margin: float = HOLD_MARGIN  # the certificate's upper damping bound at this multiple of the period
+    passivity: str = "tank"  # tank: the passivity layer's gate on the held wrench; off: the paper's
+    tank_capacity: float = DEFAULT_TANK_CAPACITY  # Z_0 = Z_max as a fraction of V_0
     algo: AlgoConfig = AlgoConfig()
     checkpoints_to_keep: int = 3
     deploy: str = "mean"
@@ -110,6 +118,13 @@ class TrainConfig:
                      and all(is_number(x) for p in points for x in p), "init_attractors", points,
                      f"null, or K = {self.K} points of D finite coordinates each (goal frame)")
         _require(self.backend in BACKENDS, "backend", self.backend, f"one of {BACKENDS}")
+        _require(self.stability in search.STABILITY_MODES, "stability", self.stability,
+                 f"one of {search.STABILITY_MODES}")
+        _require(is_number(self.hold_margin) and self.hold_margin >= 1, "hold_margin", self.hold_margin,
+                 "a number >= 1 (the upper damping bound at hold_margin x the control period)")
+        _require(self.passivity in PASSIVITY_MODES, "passivity", self.passivity, f"one of {PASSIVITY_MODES}")
+        _require(is_number(self.tank_capacity) and 0 <= self.tank_capacity < 1, "tank_capacity",
+                 self.tank_capacity, "a fraction of V_0 in [0, 1)")
         _require(is_int(self.checkpoints_to_keep) and self.checkpoints_to_keep >= 1,
                  "checkpoints_to_keep", self.checkpoints_to_keep, "an integer >= 1")
         _require(self.deploy in DEPLOY_CHOICES, "deploy", self.deploy, f"one of {DEPLOY_CHOICES}")

@@ -19,10 +19,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from imogic_jax import policy, search
-from imogic_jax.deployment import CheckpointError, params_to_json
-from imogic_jax.initialization import initial_search_state
-from imogic_jax.rollout import Rollouts, make_rollout, stability_report
+from imogic_jax import hold, policy, search
+from imogic_jax.deployment import CheckpointError, certify, hold_record, params_to_json
+from imogic_jax.initialization import hold_spec, initial_search_state
+from imogic_jax.rollout import Layer, Rollouts, make_rollout, stability_report
 from imogic_jax.tasks import Task, make_task
 from imogic_jax.training import artifacts
 from imogic_jax.training.checkpoint import Checkpointer
@@ -35,9 +35,13 @@ logger = logging.getLogger(__name__)
 # as having gained energy.
 ENERGY_RISE_TOLERANCE = 1e-3
 # Keys of the configuration that a resumed run may change; any other must match the checkpoint's.
-RESUMABLE_CHANGES = frozenset(
+RESUMABLE_CHANGES = frozenset(  # (not stability, passivity, ...: they change the algorithm)
     {"iterations", "resume", "video", "figures", "checkpoints_to_keep", "deploy", "num_random_starts"}
 )
+
+
+class SamplingExhaustedError(RuntimeError):
+    """The certified sampler hit its cap: the search's mass is almost all outside the certificate."""
 
 
 def search_config(config: TrainConfig, task: Task) -> search.SearchConfig:
@@ -48,19 +52,35 @@ def search_config(config: TrainConfig, task: Task) -> search.SearchConfig:
         num_samples=config.num_samples,
         num_elites=config.num_elites,
         block_diagonal=task.dim == 6,
+        stability=config.stability,
+        max_draw_rounds=config.algo.max_draw_rounds,
     )
 
 
-def search_params(config: TrainConfig) -> search.SearchParams:
+def run_hold_spec(config: TrainConfig, task: Task) -> hold.HoldSpec | None:
+    """The hold certificate's spec of the run; None for a task without one.
+
+    None is allowed only with stability=continuous, where the certificate is then not reported.
+    """
+    try:
+        return hold_spec(task, margin=config.hold_margin)
+    except ValueError:
+        if config.stability == "hold":
+            raise
+        return None
+
+
+def search_params(config: TrainConfig, spec: hold.HoldSpec | None) -> search.SearchParams:
     """The traced hyperparameters of the run's searches."""
     return search.make_params(
         beta=config.beta,
         attractor_variance_floor=config.algo.attractor_variance_floor,
         max_dof=config.algo.max_dof,
+        hold=spec if config.stability == "hold" else None,
     )
 
 
-def initial_state(config: TrainConfig, task: Task) -> search.SearchState:
+def initial_state(config: TrainConfig, task: Task, spec: hold.HoldSpec | None = None) -> search.SearchState:
     """One search's initial state, from the config's initialisation keys."""
     algo = config.algo
     return initial_search_state(
@@ -75,6 +95,7 @@ def initial_state(config: TrainConfig, task: Task) -> search.SearchState:
         sharpness_dof=algo.sharpness_dof,
         sharpness=algo.sharpness,
         attractor_variance=algo.attractor_variance,
+        hold=spec,
     )
 
 
@@ -97,6 +118,23 @@ def _split_seeds(tree: Any, num_seeds: int) -> Any:
 
 def _merge_seeds(tree: Any) -> Any:
     return jax.tree.map(lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), tree)
+
+
+def _count_or_none(value: Any) -> int | None:
+    return None if value < 0 else int(value)
+
+
+def _passivity_record(rollouts: Rollouts) -> dict[str, Any]:
+    """The passivity layer's record of one seed's rollouts (`Rollouts`; diverged ones left out)."""
+    kept = ~rollouts.diverged
+    initial = np.abs(rollouts.lyapunov[kept, 0])
+    output = rollouts.energy_output[kept] / np.where(initial > 0, initial, 1.0)
+    return {
+        "energy_output_max": _json_number(np.max(output, initial=-np.inf)),  # / V_0, over rollouts
+        "tank_min": _json_number(np.min(rollouts.tank_min[kept], initial=np.inf)),  # / V_0
+        "gate_fraction": _json_number(np.mean(rollouts.gate_fraction[kept])) if kept.any() else None,
+        "wrench_change_max": _json_number(np.max(rollouts.wrench_change_max[kept], initial=-np.inf)),
+    }
 
 
 def _json_number(value: Any) -> float | None:
@@ -134,21 +172,26 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.log = log
         self.task = make_task(config.task, **config.task_options)
-        self.search_params = search_params(config)
+        self.hold_spec = run_hold_spec(config, self.task)
+        self.search_params = search_params(config, self.hold_spec)
         self.num_seeds = config.num_seeds
+        self.layer = Layer.from_mode(config.passivity, config.tank_capacity)
         self.engine = make_rollout(
-            self.task, backend=config.backend, num_rollouts=self.num_seeds * config.num_samples
+            self.task, backend=config.backend, num_rollouts=self.num_seeds * config.num_samples, layer=self.layer
         )
         self.initial_qpos = np.tile(self.task.initial_qpos(), (self.num_seeds * config.num_samples, 1))
         self._ask = jax.jit(jax.vmap(search.ask, in_axes=(0, 0, None)))
         self._tell = jax.jit(jax.vmap(search.tell, in_axes=(0, 0, 0, None)))
         self._stable = jax.jit(jax.vmap(policy.is_stable))
+        spec = self.hold_spec
+        self._certified = None if spec is None else jax.jit(jax.vmap(lambda p: hold.certificate(p, spec).certified))
         self.checkpointer = Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
+        self._hold_record: dict[str, Any] | None = None
 
     # -- state ---------------------------------------------------------------------------------
     def fresh_state(self) -> search.SearchState:
         """Every seed's initial search state, stacked (leading axis num_seeds)."""
-        return _stack([initial_state(self.config, self.task)] * self.num_seeds)
+        return _stack([initial_state(self.config, self.task, self.hold_spec)] * self.num_seeds)
 
     def meta(self, state: search.SearchState) -> dict[str, Any]:
         """The checkpoint's JSON item: what the run is, and the policy it deploys."""
@@ -161,7 +204,23 @@ class Trainer:
             "deploy": self.config.deploy,
             "deploy_policy": params_to_json(deploy_params(self.config, state)),
             "control_dt": self.task.timing.control_dt,
+            **self._certificate_meta(deploy_params(self.config, state)),
         }
+
+    def _certificate_meta(self, deploy: policy.IMogicParams) -> dict[str, Any]:
+        """The checkpoint's `hold` record and the deployed policy's certificate.
+
+        Empty for a task without inertia samples.
+        """
+        if self.hold_spec is None:
+            return {}
+        if self._hold_record is None:
+            task = self.task
+            self._hold_record = hold_record(
+                control_dt=task.timing.control_dt, num_substeps=task.timing.num_substeps,
+                inertia_samples=task.inertia_samples(), goal_inertia=task.goal_inertia(),
+                plant_damping=task.plant_damping(), margin=self.config.hold_margin)
+        return {"hold": self._hold_record, "certificate": certify(deploy, self._hold_record)}
 
     def restore(self) -> tuple[search.SearchState, int]:
         """The newest checkpoint of this run directory, after checking it belongs to this config."""
@@ -213,16 +272,30 @@ class Trainer:
         `stability_violations` per seed).
         """
         population, state = self._ask(self.iteration_keys(iteration), state, self.search_params)
+        if bool(np.any(state.exhausted)):
+            acceptance = self.config.num_samples / np.asarray(state.draws)
+            raise SamplingExhaustedError(
+                f"iteration {iteration + 1}: the certified sampler found no parameter set passing the hold "
+                f"certificate for some members within algo.max_draw_rounds = {self.config.algo.max_draw_rounds} "
+                f"rounds (acceptance per seed {np.round(acceptance, 5).tolist()}): the search distribution's mass "
+                "is almost all outside the certified set. Nothing was rolled out; the checkpoint of the last "
+                "iteration holds the state")
         flat = _merge_seeds(population)
-        # The sampler cannot produce unstable parameters; this guard makes sure none is ever run.
+        # The sampler cannot produce unstable parameters; these guards make sure none is ever run.
         violations = np.asarray(~self._stable(flat)).reshape(self.num_seeds, -1).sum(axis=1)
         if violations.any():
             raise RuntimeError(f"iteration {iteration + 1}: {int(violations.sum())} sampled parameter sets violate "
                                "eq. (6); nothing was rolled out (a corrupted search state?)")
+        uncertified = (np.full(self.num_seeds, -1) if self._certified is None else
+                       np.asarray(~self._certified(flat)).reshape(self.num_seeds, -1).sum(axis=1))
+        if self.config.stability == "hold" and uncertified.any():
+            raise RuntimeError(f"iteration {iteration + 1}: {int(uncertified.sum())} sampled parameter sets fail the "
+                               "hold certificate; nothing was rolled out (a corrupted search state?)")
         rollouts = self.engine(flat, self.initial_qpos)
         returns = rollouts.total_return.reshape(self.num_seeds, -1)
         state, metrics = self._tell(population, returns, state, self.search_params)
-        return state, population, rollouts, {**jax.device_get(metrics), "stability_violations": violations}
+        return state, population, rollouts, {**jax.device_get(metrics), "stability_violations": violations,
+                                             "certificate_violations": uncertified}
 
     def iteration_records(self, metrics: dict[str, Any], rollouts: Rollouts, iteration: int, wall_s: float
                 ) -> list[dict[str, Any]]:
@@ -247,6 +320,12 @@ class Trainer:
                 "attractor_std": float(metrics["attractor_std"][index]),
                 "sharpness_std": float(metrics["sharpness_std"][index]),
                 "stability_violations": int(metrics["stability_violations"][index]),
+                # Sampled sets failing the hold certificate (0 with stability=hold; null: not
+                # reported, the task has no inertia samples).
+                "certificate_violations": _count_or_none(metrics["certificate_violations"][index]),
+                "acceptance_rate": float(metrics["acceptance_rate"][index]),
+                "mean_step": float(metrics["mean_step"][index]),
+                **_passivity_record(seed_rollouts),
                 "energy_increase_max": float(np.max(increase, initial=0.0)),
                 "energy_rises": report.num_energy_increase,
                 "diverged": report.num_diverged,
@@ -307,5 +386,6 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
                 trainer.checkpointer.close()
                 return None
     trainer.checkpointer.close()
-    return artifacts.finish(run_dir, config, trainer.task, deploy_params(config, state),
-                            wall_s=time.perf_counter() - started)
+    deploy = deploy_params(config, state)
+    return artifacts.finish(run_dir, config, trainer.task, deploy, wall_s=time.perf_counter() - started,
+                            certificate=trainer.meta(state).get("certificate"))

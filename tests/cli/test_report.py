@@ -42,14 +42,16 @@ def write_run(run_dir: Path, *, task="block_task2", K=8, beta=1.0, init="uninfor
     summary = {
         "config": {"task": {"name": task}, "K": K, "beta": beta, "num_samples": NUM_SAMPLES, "num_elites": 3,
                    "iterations": ITERATIONS, "seed": seeds[0], "num_seeds": len(seeds), "init": init,
-                   "init_stiffness": init_stiffness, "backend": "native"},
+                   "init_stiffness": init_stiffness, "backend": "native", "stability": "hold", "passivity": "tank"},
         "seeds": list(seeds),
         "final_success_rate": {str(s): final[s] for s in seeds},
         "best_success_rate": {str(s): best[s] for s in seeds},
         "iterations_to_80": {str(s): to_80.get(s) for s in seeds},
         "rollouts_to_80": {str(s): None if to_80.get(s) is None else to_80[s] * NUM_SAMPLES for s in seeds},
         "stability": {"sampled_parameter_sets": len(seeds) * ITERATIONS * NUM_SAMPLES, "violations": 0,
-                      "rollouts": len(seeds) * ITERATIONS * NUM_SAMPLES, "energy_rises": len(seeds) * ITERATIONS},
+                      "certificate_violations": 0, "acceptance_rate_mean": 0.5, "gate_fraction_mean": 0.01,
+                      "tank_min": -0.002, "rollouts": len(seeds) * ITERATIONS * NUM_SAMPLES,
+                      "energy_rises": len(seeds) * ITERATIONS, "diverged": 0},
         "wall_s": 12.0, "versions": {"jax": "0.12.1"}, "device": "cpu",
     }
     (run_dir / "summary.json").write_text(json.dumps(summary))
@@ -112,11 +114,13 @@ def test_report_pools_seeds_and_computes_the_table(runs, tmp_path):
     assert peg["init_stiffness"] == "[200.0, 200.0, 200.0]" and peg["init"] == "informative"
 
     markdown = (out / "results.md").read_text()
-    assert ("| block_task2 | 8 | 1 | uninformative | 1 | - | 15 | iterations=10 | 3 | 80% (60%-100%) | 90% "
-            "| 7 (2/3) | 105 | 6 |") in markdown
-    assert ("| block_task2 | 1 | 1 | uninformative | 1 | - | 15 | iterations=10 | 3 | 20% (0%-40%) | 30% "
-            "| never (0/3) | never |") in markdown
-    assert "| peg_in_hole | 0 | 10 | informative | [200, 200, 200] | - | 15 | iterations=10 | 1 |" in markdown
+    assert ("| block_task2 | hold / tank | 8 | 1 | uninformative | 1 | - | 15 | iterations=10 | 3 | 80% (60%-100%) "
+            "| 90% | 7 (2/3) | 105 | 6 | 450 | 0 | 0 | 0.500 | 30 | 0 | 0.010 |") in markdown
+    assert ("| block_task2 | hold / tank | 1 | 1 | uninformative | 1 | - | 15 | iterations=10 | 3 | 20% (0%-40%) "
+            "| 30% | never (0/3) | never |") in markdown
+    assert ("| peg_in_hole | hold / tank | 0 | 10 | informative | [200, 200, 200] | - | 15 | iterations=10 | 1 |"
+            in markdown)
+    assert k8["certificate_violations"] == "0" and float(k8["tank_min"]) == pytest.approx(-0.002)
     for figure in ("success_curves.png", "heatmap_block_task2.png"):
         assert (out / figure).read_bytes()[:8] == PNG_SIGNATURE
         assert f"]({figure})" in markdown

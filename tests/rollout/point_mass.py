@@ -15,6 +15,8 @@ import mujoco
 import numpy as np
 
 from imogic_jax.arrays import Array
+from imogic_jax.hold import substep_map
+from imogic_jax.passivity import HoldModel
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing
 
 _XML = """
@@ -52,6 +54,15 @@ class PointMass(Task):
         self.timing = Timing(control_dt=0.01, num_substeps=5, horizon=horizon)
         self.site_id = self.model.site("centre").id
         self.body_id = self.model.body("mass").id
+        # The slides are the axes of s: the hold model is MuJoCo's substeps of a 1 kg mass.
+        free, forced = substep_map(np.eye(2), np.diag(self.model.dof_damping), 0.01, 5)
+        self._per_velocity, self._per_force = free[:2, 2:], forced[:2]
+
+    @override
+    def hold_model(self, readings: Readings, observation: Observation) -> HoldModel:
+        dtype = readings.qvel.dtype
+        return HoldModel(jnp.asarray(self._per_velocity, dtype) @ readings.qvel, jnp.asarray(self._per_force, dtype),
+                         jnp.eye(2, dtype=dtype), jnp.zeros(2, dtype))
 
     @override
     def observe(self, readings: Readings) -> Observation:

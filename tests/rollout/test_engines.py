@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from imogic_jax.rollout import make_rollout, rollout, stability_report
+from imogic_jax.rollout import Layer, make_rollout, rollout, stability_report
 from tests.rollout.point_mass import GOAL
 from tests.rollout.rollout_helpers import (
     BATCH,
@@ -99,15 +99,17 @@ def test_engines_agree_on_contact_outcomes(contact_results):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_diverged_rollout_is_flagged_and_isolated(point_mass_task, contact_inputs, contact_results,
-                                                  backend):
+def test_diverged_rollout_is_flagged_and_isolated(point_mass_task, contact_inputs, backend):
+    """With the paper's controller (the passivity layer's gate off): the layer would hold the
+    absurd stiffness's energy (test_passivity_rollout.py), which is not the point here."""
     params, initial_qpos = contact_inputs
+    ungated = Layer(gate=False)
+    reference = run(point_mass_task, backend, params, initial_qpos, layer=ungated)
     # Rollout 3: stiffness 1e12 N/m; rollout 9: a NaN damping entry.
     absurd = spring_dampers(np.full((BATCH, 2), 1e12), mass=1.0, num_components=NUM_COMPONENTS)
     bad = replace_rows(params, [3], absurd)
     bad.base_damping[9, 0, 0] = np.nan
-    result = run(point_mass_task, backend, bad, initial_qpos)
-    reference = contact_results[backend]
+    result = run(point_mass_task, backend, bad, initial_qpos, layer=ungated)
     flagged = np.zeros(BATCH, bool)
     flagged[[3, 9]] = True
     np.testing.assert_array_equal(result.diverged, flagged)
@@ -122,6 +124,9 @@ def test_diverged_rollout_is_flagged_and_isolated(point_mass_task, contact_input
         else:
             np.testing.assert_array_equal(field[~flagged], expected[~flagged], err_msg=name)
     assert stability_report(result, tolerance=1e-3).num_diverged == 2
+    # Behind the layer the absurd stiffness stays finite; the NaN policy is still flagged.
+    gated = run(point_mass_task, backend, bad, initial_qpos)
+    np.testing.assert_array_equal(gated.diverged, np.arange(BATCH) == 9)
 
 
 @contextlib.contextmanager

@@ -20,6 +20,10 @@ def records(healthy) -> StepRecord:
         success=jnp.array([[False, False, False, True], [True, True, True, True]]),
         position_error=jnp.array([[3.0, 2.0, 1.0, 0.001], [0.0, 0.0, 0.0, 0.0]]),
         healthy=jnp.asarray(healthy),
+        energy_output=jnp.array([[0.0, -1.0, 0.5, -1.5], [0.0, 1.0, -4.0, -1.0]]),
+        tank_level=jnp.array([[0.01, 0.01, -0.49, 0.01], [0.01, -0.99, 0.01, 0.01]]),
+        gate_acted=jnp.array([[False, True, False, True], [False, False, False, False]]),
+        wrench_change=jnp.array([[0.0, 0.3, 0.0, 9.0], [0.0, 0.0, 0.0, 0.0]]),
     )
 
 
@@ -37,6 +41,12 @@ def test_summary_of_healthy_rollouts():
     np.testing.assert_array_equal(result.force_max, [3.0, 1.0])
     report = stability_report(result, tolerance=0.5)
     assert report == (2, 1, 1.0, 0)
+    # The layer's record: the energy balance, the tank's low relative to V_0, and the gate's work
+    # over the applied wrenches (the final state's is never applied: 9.0 is left out).
+    np.testing.assert_array_equal(result.energy_output, [-2.0, -4.0])
+    np.testing.assert_allclose(result.tank_min, [-0.49 / 5.0, -0.99 / 5.0])
+    np.testing.assert_allclose(result.gate_fraction, [1 / 3, 0.0])
+    np.testing.assert_allclose(result.wrench_change_max, [0.3, 0.0])
 
 
 def test_summary_of_a_diverged_rollout():
@@ -50,4 +60,5 @@ def test_summary_of_a_diverged_rollout():
     np.testing.assert_array_equal(np.isnan(result.lyapunov[1]), [False, False, True, True])
     np.testing.assert_array_equal(np.isnan(result.s[1, :, 0]), [False, False, True, True])
     assert result.total_return[0] == -6.0
+    assert np.isnan(result.energy_output[1]) and np.isnan(result.gate_fraction[1])
     assert stability_report(result, tolerance=0.5) == (2, 0, 0.5, 1)

@@ -5,6 +5,8 @@ analytic Jacobian against finite differences of s, the task-space inertia, and t
 All JAX computations run in float32, as the rollout engines do; tolerances are set for it.
 """
 
+import copy
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -125,15 +127,21 @@ def test_null_space_damping_is_dynamically_consistent_and_dissipative(task):
 
 
 def test_zero_wrench_holds_the_arm_against_gravity(task):
-    """tau = qfrc_bias (+ null-space damping, zero at rest) holds the start pose for 0.5 s; the
-    same arm without the torques falls by about 0.15 rad."""
-    model = task.model
-    data = mujoco.MjData(model)
-    data.qpos[:] = task.initial_qpos()
-    command = jax.jit(lambda r: task.command(r, task.observe(r), jnp.zeros(6)))
-    for _ in range(50):
-        data.ctrl[:] = command(as_jax(readings_from_mjdata(model, data, task.site_id)))
-        for _ in range(task.timing.num_substeps):
-            mujoco.mj_step(model, data)
-    assert np.abs(data.qpos - task.initial_qpos()).max() < 1e-5
-    assert np.abs(data.qvel).max() < 1e-4
+    """With the plant's gravity compensation (gravcomp), a zero wrench (tau = null-space damping,
+    zero at rest) holds the start pose for 0.5 s; the same arm without it falls by 0.1 rad or more."""
+
+    def drift(model):
+        data = mujoco.MjData(model)
+        data.qpos[:] = task.initial_qpos()
+        command = jax.jit(lambda r: task.command(r, task.observe(r), jnp.zeros(6)))
+        for _ in range(50):
+            data.ctrl[:] = command(as_jax(readings_from_mjdata(model, data, task.site_id)))
+            for _ in range(task.timing.num_substeps):
+                mujoco.mj_step(model, data)
+        return np.abs(data.qpos - task.initial_qpos()).max(), np.abs(data.qvel).max()
+
+    held, speed = drift(task.model)
+    assert held < 1e-5 and speed < 1e-4
+    uncompensated = copy.deepcopy(task.model)
+    uncompensated.body_gravcomp[:] = 0.0
+    assert drift(uncompensated)[0] > 0.1

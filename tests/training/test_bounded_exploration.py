@@ -13,7 +13,7 @@ from imogic_jax import search
 from imogic_jax.cli.train import compose_config
 from imogic_jax.rollout import make_rollout
 from imogic_jax.tasks import make_task
-from imogic_jax.training.trainer import initial_state
+from imogic_jax.training.trainer import initial_state, run_hold_spec, search_params
 
 NUM_POLICIES = 1000
 # V may exceed V_0 by integration error: the bound allows 1e-3 V_0.
@@ -24,8 +24,9 @@ ENERGY_SLACK = 1e-3
 def test_sampled_policies_stay_inside_the_bound_implied_by_their_initial_energy(task_name):
     config = compose_config(f"task={task_name}", f"num_samples={NUM_POLICIES}")
     task = make_task(task_name, **config.task_options)
-    state = initial_state(config, task)
-    params, _ = search.ask(jax.random.PRNGKey(0), state, search.make_params(beta=config.beta))
+    spec = run_hold_spec(config, task)
+    state = initial_state(config, task, spec)
+    params, _ = search.ask(jax.random.PRNGKey(0), state, search_params(config, spec))
     engine = make_rollout(task, backend="native", num_rollouts=NUM_POLICIES)
     rollouts = jax.device_get(engine(params, np.tile(task.initial_qpos(), (NUM_POLICIES, 1))))
 
@@ -43,7 +44,7 @@ def test_sampled_policies_stay_inside_the_bound_implied_by_their_initial_energy(
     print(f"  largest rise of V above V_0: {rise.max():.2e} V_0; rollouts above {ENERGY_SLACK:g} V_0: "
           f"{int(np.sum(rise > ENERGY_SLACK))}")
     assert np.all(ratio <= 1.0)
-    # In contact a few rollouts gain energy (measured: 1-2 of 1000 on the block tasks, by at most
-    # 5% of V_0): MuJoCo's soft contacts and the 100 Hz hold of the policy's force are not exactly
-    # passive. Training counts such rollouts (`energy_rises`).
-    assert np.mean(rise > ENERGY_SLACK) <= 0.005
+    # With the paper's sampler and controller, 1-2 of 1000 rollouts on the block tasks gained up to
+    # 5% of V_0 in contact (the 100 Hz hold is not passive); with the certified sampler and the
+    # passivity layer (the defaults) none does: V stays within the tank's 5e-4 V_0.
+    assert not np.any(rise > ENERGY_SLACK)

@@ -8,11 +8,12 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
-from imogic_jax import deployment
+from imogic_jax import deployment, search
 from imogic_jax.cli.train import compose_config
 from imogic_jax.training import checkpoint
 from imogic_jax.training.config import TrainConfig
@@ -208,12 +209,63 @@ def test_cli_multirun_makes_one_directory_per_job(tmp_path):
     assert [json.loads((job / "summary.json").read_text())["config"]["K"] for job in jobs] == [1, 2]
 
 
+def test_a_certified_training_samples_and_deploys_only_certified_policies(tmp_path):
+    from imogic_jax import hold
+    from imogic_jax.training.trainer import Trainer
+
+    config = compose_config("iterations=3", "num_seeds=2", "figures=false", *QUIET)
+    assert config.stability == "hold" and config.passivity == "tank"
+    trainer = Trainer(config, tmp_path / "direct")
+    state = trainer.fresh_state()
+    certify = jax.jit(jax.vmap(lambda p: hold.certificate(p, trainer.hold_spec).certified))
+    for iteration in range(3):
+        state, population, _, metrics = trainer.step(state, iteration)
+        assert bool(jnp.all(certify(jax.tree.map(lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), population))))
+        means = jax.vmap(search.mean_params)(state)
+        assert bool(jnp.all(certify(means)))
+        assert np.all((metrics["acceptance_rate"] > 0) & (metrics["acceptance_rate"] <= 1))
+    trainer.checkpointer.close()
+    quiet_train(config, tmp_path / "run")
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert all(record["certificate_violations"] == 0 and record["stability_violations"] == 0 for record in records)
+    assert all(record["gate_fraction"] is not None and record["tank_min"] is not None for record in records)
+    params, meta = deployment.load_policy(tmp_path / "run")
+    assert meta["certificate"]["certified"] and meta["certificate"]["failed"] == []
+    assert max(meta["certificate"]["radii"]["T_substeps"].values()) < 1.0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["stability"]["certificate_violations"] == 0 and summary["deployed_policy"]["certificate"]
+
+
+def test_load_policy_refuses_a_policy_not_certified_for_the_rate(tmp_path):
+    quiet_train(compose_config("iterations=1", "figures=false", *QUIET), tmp_path)
+    params, _ = deployment.load_policy(tmp_path, control_dt=0.01)
+    with pytest.raises(deployment.CheckpointError, match="fails the hold certificate at a control period of 200 ms"):
+        deployment.load_policy(tmp_path, control_dt=0.2)
+    _, meta = deployment.load_policy(tmp_path, control_dt=0.2, passivity=True)  # behind the passivity layer
+    assert not meta["certificate"]["certified"] and meta["certificate"]["failed"]
+    # A tampered checkpoint: the learned, hold-unstable Task 1 policy of the paper's sampler.
+    fixture = json.loads((REPO / "tests" / "fixtures" / "task1_hold_unstable_policy.json").read_text())
+    latest = max((tmp_path / "checkpoints").iterdir(), key=lambda path: int(path.name))
+    stored = json.loads((latest / "meta" / "metadata").read_text())
+    stored["deploy_policy"] = fixture["policy"]
+    (latest / "meta" / "metadata").write_text(json.dumps(stored))
+    with pytest.raises(deployment.CheckpointError, match="local_ratio"):
+        deployment.load_policy(tmp_path)
+    with pytest.raises(deployment.CheckpointError, match="control_dt = -1"):
+        deployment.load_policy(tmp_path, control_dt=-1.0)
+
+
 def test_hold_stability_reports_every_seed_of_a_run(tmp_path, capsys):
     from imogic_jax.cli import hold_stability
 
     quiet_train(compose_config("iterations=1", "num_seeds=2", "figures=false", *QUIET), tmp_path / "run")
-    assert hold_stability.main([str(tmp_path)]) == 0
-    cells = [cell.strip() for cell in capsys.readouterr().out.splitlines()[-1].split("|")[1:-1]]
-    assert cells[1] == "block_task1"
-    assert [len(cell.split(", ")) for cell in cells[-2:]] == [2, 2]  # each seed at 10 ms and at 2 ms
+    assert hold_stability.main([str(tmp_path), "--json", str(tmp_path / "report.json")]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| `")]
+    assert len(rows) == 2  # one per seed
+    cells = [cell.strip() for cell in rows[0].split("|")[1:-1]]
+    assert cells[1] == "block_task1" and cells[4] == "yes"
+    report = json.loads((tmp_path / "report.json").read_text())[0]
+    assert len(report["certificates"]) == 2
+    for mode in ("off", "tank"):
+        assert report["free_motion"][mode]["converged"] == [hold_stability.FREE_MOTION_STARTS] * 2
     assert hold_stability.main([str(tmp_path / "nothing-here")]) == 2

@@ -28,8 +28,12 @@
   the controller does not compensate (it only dissipates).
 
   Actuation: one motor per joint, gear 1, no control limits: the controller's joint torques
-  (J_A^T u + qfrc_bias + null-space damping) go straight in, so the policy's wrench is applied
-  exactly and the Lyapunov argument is not broken by saturation.
+  (J_A^T u + null-space damping) go straight in, so the policy's wrench is applied exactly and
+  the Lyapunov argument is not broken by saturation. Gravity is compensated by the plant at
+  every physics step (gravcomp="1" on every moving body), as a torque-controlled arm's own
+  1 kHz gravity loop does (Franka, KUKA): the held controller then exchanges energy with the
+  arm exactly as imogic_jax.passivity books it (operational_space.py says why and what was
+  measured).
 
   Collisions: the arm's capsules collide with nothing (contype = conaffinity = 0 on every geom);
   only the explicit <contact><pair> list below is tested, peg vs the four walls and peg vs table,
@@ -99,32 +103,32 @@
     <geom name="floor" type="plane" size="1.5 1.5 0.01" rgba="0.3 0.3 0.3 1"/>
     <geom name="link0" type="capsule" fromto="0 0 0 0 0 0.14" size="0.07"/>
 
-    <body name="link1" pos="0 0 0.333">
+    <body name="link1" gravcomp="1" pos="0 0 0.333">
       <joint name="joint1" range="-2.8973 2.8973"/>
       <geom type="capsule" fromto="0 0 -0.19 0 0 0" size="0.06" mass="4.97"/>
-      <body name="link2" quat="0.70710678 -0.70710678 0 0">
+      <body name="link2" gravcomp="1" quat="0.70710678 -0.70710678 0 0">
         <joint name="joint2" range="-1.7628 1.7628"/>
         <geom type="capsule" fromto="0 0 0 0 -0.15 0" size="0.06" mass="0.65"/>
-        <body name="link3" pos="0 -0.316 0" quat="0.70710678 0.70710678 0 0">
+        <body name="link3" gravcomp="1" pos="0 -0.316 0" quat="0.70710678 0.70710678 0 0">
           <joint name="joint3" range="-2.8973 2.8973"/>
           <geom type="capsule" fromto="0 0 -0.15 0.0825 0 0" size="0.055" mass="3.23"/>
-          <body name="link4" pos="0.0825 0 0" quat="0.70710678 0.70710678 0 0">
+          <body name="link4" gravcomp="1" pos="0.0825 0 0" quat="0.70710678 0.70710678 0 0">
             <joint name="joint4" range="-3.0718 -0.0698"/>
             <geom type="capsule" fromto="0 0 0 -0.0825 0.15 0" size="0.055" mass="3.59"/>
-            <body name="link5" pos="-0.0825 0.384 0" quat="0.70710678 -0.70710678 0 0">
+            <body name="link5" gravcomp="1" pos="-0.0825 0.384 0" quat="0.70710678 -0.70710678 0 0">
               <joint name="joint5" range="-2.8973 2.8973"/>
               <geom type="capsule" fromto="0 0 -0.23 0 0 0" size="0.05" mass="1.23"/>
-              <body name="link6" quat="0.70710678 0.70710678 0 0">
+              <body name="link6" gravcomp="1" quat="0.70710678 0.70710678 0 0">
                 <joint name="joint6" range="-0.0175 3.7525"/>
                 <geom type="capsule" fromto="0 0 0 0.088 0 0" size="0.045" mass="1.67"/>
-                <body name="link7" pos="0.088 0 0" quat="0.70710678 0.70710678 0 0">
+                <body name="link7" gravcomp="1" pos="0.088 0 0" quat="0.70710678 0.70710678 0 0">
                   <joint name="joint7" range="-2.8973 2.8973"/>
                   <geom type="capsule" fromto="0 0 -0.02 0 0 0.08" size="0.04" mass="0.74"/>
                   <!--
                     The flange (d = 0.107) carries a holder (visual only) and the peg, rigidly;
                     0.3 kg for both, as a solid cylinder of radius 30 mm and length 100 mm.
                   -->
-                  <body name="peg" pos="0 0 0.107">
+                  <body name="peg" gravcomp="1" pos="0 0 0.107">
                     <inertial pos="0 0 0.05" mass="0.3" diaginertia="3.2e-4 3.2e-4 1.35e-4"/>
                     <geom name="holder" type="capsule" fromto="0 0 0.01 0 0 0.035" size="0.03"
                           rgba="0.2 0.2 0.25 1"/>
