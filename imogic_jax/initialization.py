@@ -131,8 +131,8 @@ def initial_search_state(
         spec = hold_spec(task) if hold is None else hold
         mean = certificate(search.mean_params(state), spec)
         require(bool(mean.certified), "the initial distribution's mean",
-                f"kappa = {float(mean.kappa):.3g}, local ratio = {float(mean.local_ratio):.3g} at a hold of "
-                f"{float(spec.period) * 1e3:g} ms",
-                "kappa and the local ratio below 1 (the hold certificate): lower the initial stiffness or "
-                "damping, or use stability=continuous")
+                f"kappa = {float(mean.kappa):.3g}, local ratio = {float(mean.local_ratio):.3g}, local kappa = "
+                f"{float(mean.local_kappa):.3g} at a control period of {float(spec.period) * 1e3:g} ms",
+                "each below 1 (the hold certificate, docs/stability.md): a lower initial stiffness or damping, "
+                "or stability=continuous")
     return state

@@ -10,7 +10,7 @@ Collects every run directory (one holding `summary.json`) under the given paths,
 - results.md: one table row per configuration, sorted by task, K, beta; the figures below;
 - results.csv: the same numbers unformatted (fractions, NaN left empty);
 - success_curves.png: success rate per iteration of every configuration, one panel per task;
-- heatmap_<task>[_<n>].png: final median success over K x beta, for each set of two or more
+- heatmap_<task>_<stability>_<passivity>[_<n>].png: final median success over K x beta, for each set of two or more
   configurations that differ only in K and beta.
 """
 
@@ -355,7 +355,8 @@ def _heatmaps(groups: Sequence[Group], rows: Sequence[dict], out: Path) -> list[
 
     sets = {key: members for key, members in sets.items()
             if len(values(members, "K")) > 1 and len(values(members, "beta")) > 1}
-    per_task = {key.task: [other for other in sets if other.task == key.task] for key in sets}
+    per_mode = {(key.task, key.mode): [other for other in sets if (other.task, other.mode) == (key.task, key.mode)]
+                for key in sets}
     drawn = []
     for key, members in sets.items():
         task, init, init_stiffness, num_samples = key.task, key.init, key.init_stiffness, key.num_samples
@@ -364,9 +365,12 @@ def _heatmaps(groups: Sequence[Group], rows: Sequence[dict], out: Path) -> list[
         for i in members:
             c = groups[i].configuration
             success[ks.index(c.K), betas.index(c.beta)] = rows[i]["final_success_median"]
-        number = per_task[task].index(key) + 1
-        name = f"heatmap_{task}.png" if len(per_task[task]) == 1 else f"heatmap_{task}_{number}.png"
-        fixed = f"init={_text(init)}, init stiffness={_text(init_stiffness)}, N_s={_text(num_samples)}"
+        same = per_mode[(task, key.mode)]
+        mode = key.mode.replace(" / ", "_")
+        name = (f"heatmap_{task}_{mode}.png" if len(same) == 1
+                else f"heatmap_{task}_{mode}_{same.index(key) + 1}.png")
+        fixed = (f"{key.mode}, init={_text(init)}, init stiffness={_text(init_stiffness)}, "
+                 f"N_s={_text(num_samples)}")
         path = figures.save(figures.success_heatmap(success, ks, [math.nan if b is None else b for b in betas],
                                                     title=f"{task}: final success\n({fixed})"), out / name)
         drawn.append((path, f"{task}, {fixed}"))

@@ -89,9 +89,12 @@ def main(cfg: DictConfig) -> None:
         _fail(error)
     if summary is not None:
         final = summary["final_success_rate"]
+        stability = summary["stability"]
+        certificate = stability.get("certificate_violations")
         print(f"done: final success rate {', '.join(f'seed {k}: {v:.2f}' for k, v in final.items())}; "
-              f"{summary['stability']['violations']} stability violations in "
-              f"{summary['stability']['sampled_parameter_sets']} sampled parameter sets; "
+              f"of {stability['sampled_parameter_sets']} sampled parameter sets {stability['violations']} violate "
+              f"eq. (6) and {'(not checked)' if certificate is None else certificate} fail the hold certificate; "
+              f"{stability['energy_rises']} rollouts gained energy, {stability['diverged']} diverged; "
               f"figures in {run_dir / 'figures'}", flush=True)
 
 

@@ -121,7 +121,7 @@ def test_report_pools_seeds_and_computes_the_table(runs, tmp_path):
     assert ("| peg_in_hole | hold / tank | 0 | 10 | informative | [200, 200, 200] | - | 15 | iterations=10 | 1 |"
             in markdown)
     assert k8["certificate_violations"] == "0" and float(k8["tank_min"]) == pytest.approx(-0.002)
-    for figure in ("success_curves.png", "heatmap_block_task2.png"):
+    for figure in ("success_curves.png", "heatmap_block_task2_hold_tank.png"):
         assert (out / figure).read_bytes()[:8] == PNG_SIGNATURE
         assert f"]({figure})" in markdown
     assert not list(out.glob("heatmap_peg_in_hole*"))
