@@ -6,6 +6,8 @@ defaults:
   - task: block_task1
   - algo: imogic
   - backend: auto
+  - robot: sim          # backend=robot only: the robot (sim or udp) and the safety limits
+  - limits: default
 
 K: 1                    # number of spring-damper components of i-MOGIC
 beta: 1.0               # learning rate of eq. (7b)
@@ -29,6 +31,9 @@ num_random_starts: 5    # final policy evaluated from this many random initial s
 video: true
 figures: true
 resume: false           # true: continue the run in hydra.run.dir; or the path of a run directory
+stop_successes: null    # the paper's stopping condition on the robot: stop after an iteration with this many successes (10)
+stop_plateau_iterations: 3   # ... once the mean return varied by at most stop_plateau_tolerance over this many iterations
+stop_plateau_tolerance: 0.05
 
 hydra:
   job:

@@ -2,7 +2,8 @@
 
 Every training checkpoint holds, beside the arrays of the search state, a JSON item `meta`
 with the schema version, task, K, D, the configuration and the policy to deploy as nested
-lists (see `imogic_jax.training.checkpoint`), and what the hold certificate needs (`hold`: the
+lists, with the distribution mean, the best elite and the last population beside it (see
+`imogic_jax.training.checkpoint`), and what the hold certificate needs (`hold`: the
 control period, the physics step, the task's inertia samples and goal inertia) with the
 deployed policy's certificate and held radii (`certificate`). Reading it needs no accelerator,
 no orbax and no training code, so that a robot's computer can load a policy with NumPy alone.
@@ -22,7 +23,11 @@ import numpy as np
 
 from imogic_jax import hold, policy
 
-SCHEMA_VERSION = 3  # 2: the best-so-far in the search state, shared reward names; 3: the hold certificate
+# 2: the best-so-far in the search state, shared reward names; 3: the hold certificate; 4: the
+# mean and the best elite side by side (`policies`) and the last population (`population`).
+SCHEMA_VERSION = 4
+READABLE_SCHEMA_VERSIONS = (3, 4)
+POLICY_CHOICES = ("deploy", "mean", "best_elite")  # or an int: a member of the last population
 CHECKPOINT_DIR = "checkpoints"
 META_ITEM = "meta"
 
@@ -151,10 +156,10 @@ def read_meta(directory: Path, iteration: int) -> dict[str, Any]:
     except (OSError, json.JSONDecodeError) as error:
         raise CheckpointError(f"checkpoint {path.parent.parent} has no readable meta item ({error}); "
                               "it is corrupted or not an imogic_jax checkpoint") from error
-    if not isinstance(meta, dict) or meta.get("schema_version") != SCHEMA_VERSION:
+    if not isinstance(meta, dict) or meta.get("schema_version") not in READABLE_SCHEMA_VERSIONS:
         version = meta.get("schema_version") if isinstance(meta, dict) else None
         raise CheckpointError(f"checkpoint {path.parent.parent} has schema version {version!r}; "
-                              f"this imogic_jax reads version {SCHEMA_VERSION}")
+                              f"this imogic_jax reads versions {', '.join(map(str, READABLE_SCHEMA_VERSIONS))}")
     return meta
 
 
@@ -167,9 +172,42 @@ def find_latest_meta(run_dir: Path) -> dict[str, Any]:
     return read_meta(directory, steps[-1])
 
 
-def load_policy(run_dir: Path, *, control_dt: float | None = None, passivity: bool = False,
-                dtype=np.float32) -> tuple[policy.IMogicParams, dict[str, Any]]:
-    """The deployable policy of a run's newest checkpoint, validated, and its meta item.
+def stored_policy(meta: Mapping[str, Any], which: str | int = "deploy") -> Mapping[str, Any]:
+    """The JSON fields of one policy of a checkpoint's meta item.
+
+    Args:
+        meta: the meta item (`read_meta`).
+        which: `deploy` (what the run chose to deploy), `mean` (the distribution mean),
+            `best_elite` (the best parameter set so far), or an index into the last population.
+
+    Raises:
+        CheckpointError: naming what is missing or out of range.
+    """
+    if which == "deploy":
+        stored = meta.get("deploy_policy")
+    elif which in ("mean", "best_elite"):
+        stored = (meta.get("policies") or {}).get(which)
+        if stored is None:
+            raise CheckpointError(f"the checkpoint (schema version {meta.get('schema_version')}) stores no "
+                                  f"{which!r} policy; it has its deploy policy ({meta.get('deploy')!r}): use "
+                                  "policy=deploy")
+    elif isinstance(which, int) and not isinstance(which, bool) and which >= 0:
+        population = meta.get("population") or []
+        if which >= len(population):
+            raise CheckpointError(f"policy = {which} is not allowed; the checkpoint's last population has "
+                                  f"{len(population)} members (indices 0 to {len(population) - 1})")
+        stored = population[which]
+    else:
+        raise CheckpointError(f"policy = {which!r} is not allowed; allowed: one of {POLICY_CHOICES}, or the index "
+                              "(>= 0) of a member of the last population")
+    if not isinstance(stored, Mapping):
+        raise CheckpointError(f"the checkpoint's {which!r} policy is not a mapping of parameter fields")
+    return stored
+
+
+def load_policy(run_dir: Path | str, *, which: str | int = "deploy", control_dt: float | None = None,
+                passivity: bool = False, dtype=np.float32) -> tuple[policy.IMogicParams, dict[str, Any]]:
+    """A policy of a run's newest checkpoint, validated, and the checkpoint's meta item.
 
     Works on a machine without accelerators and without the run's device layout: only the
     JSON item is read. The policy must satisfy eq. (6); and its hold certificate, recomputed in
@@ -178,6 +216,7 @@ def load_policy(run_dir: Path, *, control_dt: float | None = None, passivity: bo
 
     Args:
         run_dir: a run directory, or its checkpoints/ directory.
+        which: which policy (`stored_policy`): the deploy policy by default.
         control_dt: the control period (s) it is to run at; default the one it was trained at.
         passivity: accept a policy the certificate rejects, for a loop with the passivity layer.
         dtype: the NumPy dtype of the returned leaves.
@@ -194,16 +233,14 @@ def load_policy(run_dir: Path, *, control_dt: float | None = None, passivity: bo
         >>> meta["task"], params.base_stiffness.shape, meta["certificate"]["certified"]  # doctest: +SKIP
         ('block_task1', (2, 2), True)
     """
-    meta = find_latest_meta(run_dir)
+    meta = find_latest_meta(Path(run_dir))
     try:
-        stored, dim, num_components = meta["deploy_policy"], int(meta["D"]), int(meta["K"])
+        dim, num_components = int(meta["D"]), int(meta["K"])
         record = meta["hold"]
     except (KeyError, TypeError, ValueError) as error:
-        raise CheckpointError(f"the newest checkpoint under {checkpoint_directory(run_dir)} lacks a valid "
+        raise CheckpointError(f"the newest checkpoint under {checkpoint_directory(Path(run_dir))} lacks a valid "
                               f"{error} entry") from error
-    if not isinstance(stored, Mapping):
-        raise CheckpointError("the checkpoint's deploy_policy is not a mapping of parameter fields")
-    params = params_from_json(stored, dim=dim, num_components=num_components, dtype=dtype)
+    params = params_from_json(stored_policy(meta, which), dim=dim, num_components=num_components, dtype=dtype)
     if control_dt is not None and not (np.isfinite(control_dt) and control_dt > 0):
         raise CheckpointError(f"control_dt = {control_dt!r} is not allowed; allowed: a finite period > 0 (s)")
     try:
@@ -217,4 +254,4 @@ def load_policy(run_dir: Path, *, control_dt: float | None = None, passivity: bo
             f"({', '.join(result['failed'])}{': ' + conditions if conditions else ''}; each must stay below "
             f"{1 - hold.CERTIFICATE_TOLERANCE:g}): refusing to load it. Run it at a rate it is certified for, or "
             "behind the passivity layer (passivity=True)")
-    return params, {**meta, "certificate": result}
+    return params, {**meta, "certificate": result, "policy": which}

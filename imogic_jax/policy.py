@@ -66,16 +66,42 @@ class IMogicParams(NamedTuple):
         )
 
 
+_HOST_TYPES = (np.ndarray, np.float64, np.float32, float, int, bool)
+
+
 def namespace(*arrays: Any) -> ModuleType:
     """`jax.numpy` if any of `arrays` (or of their leaves) is a JAX array or tracer, else `numpy`."""
-    leaves = jax.tree.leaves(arrays)
-    return jnp if any(isinstance(leaf, jax.Array) for leaf in leaves) else np
+    return jnp if _has_jax_leaf(arrays) else np
+
+
+def _has_jax_leaf(tree: Any) -> bool:
+    # NumPy arrays first, by exact type: a real-time loop asks this many times per tick.
+    if type(tree) in _HOST_TYPES:
+        return False
+    if type(tree) is tuple or isinstance(tree, tuple | list):  # NamedTuples (parameters, readings) too
+        for leaf in tree:  # noqa: SIM110 (a loop: any() over a generator costs a real-time loop microseconds)
+            if type(leaf) not in _HOST_TYPES and _has_jax_leaf(leaf):
+                return True
+        return False
+    return any(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(tree))
+
+
+# Batched products as matmuls, not einsum: the same contractions under jit, and NumPy evaluates
+# them several times faster on the small arrays of a real-time loop.
+def _matrix_rows(matrices, vectors) -> Any:
+    """M_k v_k for matrices (K, D, D) and vectors (K, D): (K, D)."""
+    return (matrices @ vectors[..., None])[..., 0]
+
+
+def _row_dots(first, second) -> Any:
+    """a_k . b_k for rows (K, D) each: (K,)."""
+    return (first[..., None, :] @ second[..., :, None])[..., 0, 0]
 
 
 def _alpha(xp: ModuleType, params: IMogicParams, s) -> Any:
     """alpha_k(s) = max(0, s^T S_k (s - 2 mu_k)), shape (K,)."""
-    stiff_s = xp.einsum("kij,j->ki", params.stiffness, s)  # S_k s (S_k symmetric)
-    return xp.maximum(0.0, xp.einsum("ki,ki->k", stiff_s, s - 2.0 * params.attractors))
+    stiff_s = params.stiffness @ s  # S_k s (S_k symmetric)
+    return xp.maximum(0.0, _row_dots(stiff_s, s - 2.0 * params.attractors))
 
 
 def weights(params: IMogicParams, s) -> Any:
@@ -104,11 +130,12 @@ def potential_difference(params: IMogicParams, s, ds) -> Any:
     over thousands of control steps, where float32 differences of Phi would accumulate rounding.
     """
     xp = namespace(params, s, ds)
-    before = xp.einsum("ki,ki->k", xp.einsum("kij,j->ki", params.stiffness, s), s - 2.0 * params.attractors)
-    change = xp.einsum("ki,ki->k", xp.einsum("kij,j->ki", params.stiffness, ds), 2.0 * s + ds - 2.0 * params.attractors)
+    before = _row_dots(params.stiffness @ s, s - 2.0 * params.attractors)
+    change = _row_dots(params.stiffness @ ds, 2.0 * s + ds - 2.0 * params.attractors)
     alpha, alpha_next = xp.maximum(0.0, before), xp.maximum(0.0, before + change)
     alpha_step = xp.where((before > 0.0) & (before + change > 0.0), change, alpha_next - alpha)
-    beta, beta_next = (xp.exp(-params.sharpness * a**2 / 4.0) for a in (alpha, alpha_next))
+    beta = xp.exp(-params.sharpness * alpha**2 / 4.0)
+    beta_next = xp.exp(-params.sharpness * alpha_next**2 / 4.0)
     exponent = params.sharpness * alpha_step * (alpha_next + alpha) / 4.0  # beta_next = beta exp(-exponent)
     # Where beta_next > e beta the plain difference loses nothing (and expm1 could overflow).
     close = -beta * xp.expm1(-xp.maximum(exponent, -1.0))
@@ -135,15 +162,10 @@ def impedance(params: IMogicParams, s) -> tuple[Any, Any]:
 
 def wrench(params: IMogicParams, s, sd) -> Any:
     """The policy's force/torque u(s, sd), eq. (3); shape (D,)."""
-    xp = namespace(params, s, sd)
     w = weights(params, s)
-    springs = xp.einsum("kij,kj->ki", params.stiffness, s - params.attractors)  # S_k (s - mu_k)
-    dampers = xp.einsum("kij,j->ki", params.damping, sd)  # D_k sd
-    return (
-        -params.base_stiffness @ s
-        - params.base_damping @ sd
-        - xp.einsum("k,ki->i", w, springs + dampers)
-    )
+    springs = _matrix_rows(params.stiffness, s - params.attractors)  # S_k (s - mu_k)
+    dampers = params.damping @ sd  # D_k sd
+    return -params.base_stiffness @ s - params.base_damping @ sd - w @ (springs + dampers)
 
 
 def lyapunov(params: IMogicParams, s, sd, inertia) -> Any:

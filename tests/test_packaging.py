@@ -28,8 +28,8 @@ LAYERS = (
      "imogic_jax.passivity", "imogic_jax.search", "imogic_jax.deployment"),
     ("imogic_jax.tasks", "imogic_jax.initialization"),
     ("imogic_jax.rollout",),
-    ("imogic_jax.training",),
-    ("imogic_jax.cli", "imogic_jax"),
+    ("imogic_jax.training", "imogic_jax.executor"),
+    ("imogic_jax.cli", "imogic_jax", "imogic_jax.executor.__main__"),
 )
 
 
@@ -123,3 +123,24 @@ def test_configuration_files_agree_with_the_dataclass_defaults():
     assert _yaml("algo/imogic.yaml") == dataclasses.asdict(AlgoConfig())
     assert _yaml("reward/block.yaml") == dataclasses.asdict(BlockReward())
     assert _yaml("reward/peg.yaml") == dataclasses.asdict(PegReward())
+
+
+def test_the_executor_s_configuration_files_agree_with_its_dataclasses():
+    from imogic_jax.executor.config import ExecutorConfig, RobotConfig
+    from imogic_jax.executor.safety import Limits
+    from imogic_jax.executor.sim_robot import SimConfig
+
+    assert _yaml("limits/default.yaml") == dataclasses.asdict(Limits())
+    top = {key: value for key, value in _yaml("executor.yaml").items() if key not in ("defaults", "hydra")}
+    fields = {field.name: field for field in dataclasses.fields(ExecutorConfig)}
+    assert top.pop("checkpoint") == "???" and fields["checkpoint"].default is dataclasses.MISSING
+    assert top == {key: fields[key].default for key in top}
+    assert set(fields) - set(top) == {"checkpoint", "robot", "limits"}
+    sim = _yaml("robot/sim.yaml")
+    own = {"task", "executor", "port", "report_dir"}
+    assert sim.pop("sim") == {key: value for key, value in dataclasses.asdict(SimConfig()).items() if key not in own}
+    robot_defaults = dataclasses.asdict(RobotConfig())
+    robot_defaults.pop("sim")
+    assert sim == robot_defaults
+    udp = _yaml("robot/udp.yaml")
+    assert udp["kind"] == "udp" and set(udp) == set(robot_defaults)

@@ -1,10 +1,13 @@
-"""What a task is to imogic_jax: a MuJoCo model, a goal frame and pure JAX maps.
+"""What a task is to imogic_jax: a MuJoCo model, a goal frame and pure maps.
 
 The maps go between the simulator's quantities and the policy's state and force.
 
 Both rollout engines (MJX and native `mujoco.batch`) read the same `Readings` from their
 simulators and call the same task functions on them, so a result never depends on how the
-physics was stepped. Task methods act on one simulation; the engines `vmap` them.
+physics was stepped. Task methods act on one simulation; the engines `vmap` them. The maps the
+executor's real-time loop needs (`observe`, `command`, `hold_model`, `success`,
+`position_error`) also take NumPy readings and compute in NumPy (`policy.namespace`), so a robot
+runs the same formulas as training without JAX dispatch.
 """
 
 import abc
@@ -41,6 +44,7 @@ class Observation(NamedTuple):
     s: Array  # (D,)        position (and XYZ Euler angles) relative to the goal frame
     sd: Array  # (D,)       time derivative of s
     inertia: Array  # (D, D) task-space inertia, for the Lyapunov function V
+    jacobian: Array | None = None  # (D, nv) ds/dq where the task computed it (operational space)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +110,10 @@ class Task(abc.ABC):
     body_id: int
     # Constructor options for the starts of free-motion checks (contacts off), e.g. a wider disc.
     free_motion_options: Mapping[str, Any] = {}
+    # The executor's default limits for this task (`executor.safety.Limits`): speed (m/s),
+    # angular_speed (rad/s), torque (per joint, N m or N) and wrench (|u|), with room above what
+    # the policies learned here use.
+    safety_limits: Mapping[str, float] = {"speed": 2.0, "angular_speed": 6.0, "torque": 100.0, "wrench": 500.0}
 
     @abc.abstractmethod
     def observe(self, readings: Readings) -> Observation:
@@ -144,8 +152,8 @@ class Task(abc.ABC):
         A start is invalid outside the workspace or inside an obstacle.
         """
 
-    def hold_model(self, readings: Readings, observation: Observation) -> HoldModel:
-        """The predicted joint displacement over one control period under a held wrench.
+    def hold_model(self, readings: Readings, observation: Observation, period: float | None = None) -> HoldModel:
+        """The predicted joint displacement over one hold of `period` (default: the control period).
 
         The passivity layer's gate needs it (`imogic_jax.passivity`).
         """
@@ -169,6 +177,18 @@ class Task(abc.ABC):
     def goal_inertia(self) -> np.ndarray:
         """Lambda (D, D) at the goal, where the certificate's local conditions linearise."""
         raise ValueError(f"task {self.name} has no goal inertia, which the hold certificate needs")
+
+    def workspace_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) (D,) of the box in s the task is meant to stay in; the executor stops outside it."""
+        raise NotImplementedError(f"task {self.name} has no workspace bounds, which the executor needs")
+
+    def return_waypoints(self, s: np.ndarray) -> list[np.ndarray]:  # noqa: ARG002 (tasks with obstacles use it)
+        """Waypoints (D,) in s of a collision-free way from `s` (D,) back to the start.
+
+        The start itself is excluded. Learning on a robot moves through them between rollouts;
+        none by default (a straight way back).
+        """
+        return []
 
     def plant_damping(self) -> np.ndarray:
         """The plant's own damping in task space at the goal (D, D), for the held radii; none."""

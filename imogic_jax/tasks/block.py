@@ -24,6 +24,7 @@ import numpy as np
 from imogic_jax.arrays import Array
 from imogic_jax.hold import substep_map
 from imogic_jax.passivity import HoldModel
+from imogic_jax.policy import namespace
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing, Wall
 from imogic_jax.tasks.rewards import RewardWeights, final_factor, force_cost, log_shaped_cost
 
@@ -43,6 +44,10 @@ HORIZON = {1: 100, 2: 200, 3: 200}  # control steps: 1 s and 2 s
 # around each task's start.
 WORKSPACE_LOW = (-0.20, -1.00)
 WORKSPACE_HIGH = (1.20, 0.60)
+# Waypoints (block centre, m) of a collision-free way back from the slot to each task's start:
+# out of the slot, then around the lower wall (Task 2) and the back wall (Task 3).
+RETURN_PATH = {1: ((0.25, -0.10),), 2: ((0.25, -0.10), (0.20, -0.55)),
+               3: ((0.25, -0.10), (0.20, -0.55), (0.75, -0.55))}
 
 WALLS = ("upper_wall", "lower_wall", "back_wall")
 
@@ -81,6 +86,8 @@ class BlockInsertion(Task):
     """
 
     free_motion_options = {"start_radius": 0.3}  # free-motion checks start up to 0.3 m away
+    # Learned Task 1 policies push with up to about 900 N and hit the slot at up to 12 m/s.
+    safety_limits = {"speed": 20.0, "angular_speed": 1.0, "torque": 2000.0, "wrench": 2000.0}
 
     def __init__(
         self,
@@ -134,21 +141,54 @@ class BlockInsertion(Task):
         self._inertia = np.zeros((self.model.nv, self.model.nv))
         mujoco.mj_fullM(self.model, data, self._inertia)
         self._plant_damping = np.diag(self.model.dof_damping)
-        free, forced = substep_map(self._inertia, self._plant_damping, CONTROL_DT, num_substeps)
-        self._displacement_per_velocity = free[:2, 2:]
-        self._displacement_per_force = forced[:2]
+        self._hold_maps: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._hold_map(CONTROL_DT)
+
+    def _hold_map(self, period: float) -> tuple[np.ndarray, np.ndarray]:
+        """The displacement per unit velocity (2, 2) and per unit force (2, 2) over a hold of `period`.
+
+        The period must be a whole number of the model's physics steps.
+        """
+        if period not in self._hold_maps:
+            step = self.model.opt.timestep
+            substeps = round(period / step)
+            if substeps < 1 or abs(substeps * step - period) > 1e-9 * period:
+                raise ValueError(f"hold period {period} s is not allowed; allowed: a whole number of the "
+                                 f"{step} s physics step")
+            free, forced = substep_map(self._inertia, self._plant_damping, period, substeps)
+            self._hold_maps[period] = (free[:2, 2:], forced[:2])
+        return self._hold_maps[period]
 
     @override
-    def hold_model(self, readings: Readings, observation: Observation) -> HoldModel:
-        """Exact in free motion: MuJoCo's five implicitfast substeps of the block."""
+    def hold_model(self, readings: Readings, observation: Observation, period: float | None = None) -> HoldModel:
+        """Exact in free motion: MuJoCo's implicitfast substeps of the block over the period."""
+        per_velocity, per_force = self._hold_map(CONTROL_DT if period is None else period)
         qvel = readings.qvel
-        dtype = qvel.dtype
+        xp, dtype = namespace(qvel), qvel.dtype
         return HoldModel(
-            drift=jnp.asarray(self._displacement_per_velocity, dtype) @ qvel,
-            response=jnp.asarray(self._displacement_per_force, dtype),
-            jacobian=jnp.eye(2, dtype=dtype),
-            torque_offset=jnp.zeros(2, dtype),
+            drift=xp.asarray(per_velocity, dtype) @ qvel,
+            response=xp.asarray(per_force, dtype),
+            jacobian=xp.eye(2, dtype=dtype),
+            torque_offset=xp.zeros(2, dtype),
         )
+
+    @override
+    def workspace_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The block centre's workspace relative to the goal (m), (2,) each."""
+        return np.asarray(WORKSPACE_LOW) - self.goal, np.asarray(WORKSPACE_HIGH) - self.goal
+
+    @override
+    def return_waypoints(self, s: np.ndarray) -> list[np.ndarray]:
+        """The task's way back (`RETURN_PATH`), from the waypoint nearest to `s` on.
+
+        None when the start is nearer than every waypoint.
+        """
+        path = [np.asarray(point) - self.goal for point in RETURN_PATH[self.variant]]
+        start = self.initial_qpos() - self.goal
+        distances = [np.linalg.norm(point - s) for point in path]
+        if np.linalg.norm(start - s) <= min(distances):
+            return []
+        return path[int(np.argmin(distances)):]
 
     @override
     def inertia_samples(self) -> np.ndarray:
@@ -180,8 +220,9 @@ class BlockInsertion(Task):
     def observe(self, readings: Readings) -> Observation:
         # The slide joints are the x and y axes (site Jacobian = identity), so the task-space
         # inertia is the joint-space one: block mass plus joint armature on the diagonal.
+        xp = namespace(readings.site_pos)
         return Observation(
-            s=readings.site_pos[:2] - jnp.asarray(self.goal, jnp.result_type(readings.site_pos)),
+            s=readings.site_pos[:2] - xp.asarray(self.goal, readings.site_pos.dtype),
             sd=readings.jacp[:2] @ readings.qvel,
             inertia=readings.mass_matrix,
         )
@@ -204,7 +245,7 @@ class BlockInsertion(Task):
 
     @override
     def position_error(self, observation: Observation) -> Array:
-        return jnp.linalg.norm(observation.s)
+        return namespace(observation.s).linalg.norm(observation.s)
 
     @override
     def success(self, observation: Observation) -> Array:

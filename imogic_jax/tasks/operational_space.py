@@ -39,15 +39,20 @@ around phi = 0. As in Khader et al. (sec. V-B), the goal frame is oriented like 
 at the task's nominal orientation, so that phi stays near 0 and well inside +-pi/2 (T is
 singular at phi_2 = +-pi/2); the task keeps start orientations inside that range.
 
-Every function acts on one simulation's `Readings`; engines `vmap` them.
+Every function acts on one simulation's `Readings`; engines `vmap` them. Each computes with the
+namespace of its inputs (`policy.namespace`): `jax.numpy` under jit, NumPy (float64, with SciPy's
+Cholesky solves) in the executor's real-time loop.
 """
 
+from collections.abc import Callable
+from types import ModuleType
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+import numpy as np
 
 from imogic_jax.arrays import Array
+from imogic_jax.policy import namespace
 from imogic_jax.tasks.base import Readings
 
 
@@ -67,10 +72,19 @@ class TaskSpace(NamedTuple):
     inertia: Array  # (6, 6)  task-space inertia Lambda
 
 
+def cholesky_solver(matrix: Array) -> Callable[[Array], Array]:
+    """The map rhs -> matrix^-1 rhs for a symmetric positive definite `matrix`, factored once (JAX or NumPy)."""
+    if namespace(matrix) is np:  # float64 LU: for these small matrices faster than SciPy's wrappers
+        return lambda rhs: np.linalg.solve(matrix, rhs)
+    jax_factor = jsl.cho_factor(matrix)
+    return lambda rhs: jsl.cho_solve(jax_factor, rhs)
+
+
 def rotation_from_euler_xyz(angles: Array) -> Array:
     """R = Rx(phi_1) Ry(phi_2) Rz(phi_3) for angles (3,); returns (3, 3)."""
-    (sa, sb, sc), (ca, cb, cc) = jnp.sin(angles), jnp.cos(angles)
-    return jnp.array(
+    xp = namespace(angles)
+    (sa, sb, sc), (ca, cb, cc) = xp.sin(angles), xp.cos(angles)
+    return xp.array(
         [
             [cb * cc, -cb * sc, sb],
             [ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb],
@@ -82,11 +96,12 @@ def rotation_from_euler_xyz(angles: Array) -> Array:
 def euler_xyz(rotation: Array) -> Array:
     """XYZ Euler angles (3,) of a rotation matrix (3, 3), the branch with cos(phi_2) >= 0."""
     r = rotation
-    return jnp.array(
+    xp = namespace(rotation)
+    return xp.array(
         [
-            jnp.arctan2(-r[1, 2], r[2, 2]),
-            jnp.arctan2(r[0, 2], jnp.hypot(r[0, 0], r[0, 1])),
-            jnp.arctan2(-r[0, 1], r[0, 0]),
+            xp.arctan2(-r[1, 2], r[2, 2]),
+            xp.arctan2(r[0, 2], xp.hypot(r[0, 0], r[0, 1])),
+            xp.arctan2(-r[0, 1], r[0, 0]),
         ]
     )
 
@@ -96,38 +111,42 @@ def euler_rate_map(angles: Array) -> Array:
 
     omega = e_x phid_1 + Rx(phi_1) e_y phid_2 + Rx(phi_1) Ry(phi_2) e_z phid_3 (sec. 3.6).
     """
-    sa, sb, _ = jnp.sin(angles)
-    ca, cb, _ = jnp.cos(angles)
-    return jnp.array([[1.0, 0.0, sb], [0.0, ca, -sa * cb], [0.0, sa, ca * cb]])
+    xp = namespace(angles)
+    sa, sb, _ = xp.sin(angles)
+    ca, cb, _ = xp.cos(angles)
+    return xp.array([[1.0, 0.0, sb], [0.0, ca, -sa * cb], [0.0, sa, ca * cb]])
 
 
 def inverse_euler_rate_map(angles: Array) -> Array:
     """T(phi)^-1 (3, 3) in closed form; singular at phi_2 = +-pi/2 (det T = cos phi_2)."""
-    sa, sb, _ = jnp.sin(angles)
-    ca, cb, _ = jnp.cos(angles)
-    return jnp.array([[cb, sa * sb, -ca * sb], [0.0, ca * cb, sa * cb], [0.0, -sa, ca]]) / cb
+    xp = namespace(angles)
+    sa, sb, _ = xp.sin(angles)
+    ca, cb, _ = xp.cos(angles)
+    return xp.array([[cb, sa * sb, -ca * sb], [0.0, ca * cb, sa * cb], [0.0, -sa, ca]]) / cb
 
 
 def pose(readings: Readings, goal: GoalFrame) -> Array:
     """The pose s (6,): goal-frame position and XYZ Euler angles of the control site."""
-    rotation_t = jnp.asarray(goal.rotation).T
-    position = rotation_t @ (readings.site_pos - jnp.asarray(goal.position))
-    return jnp.concatenate([position, euler_xyz(rotation_t @ readings.site_rot)])
+    xp = _namespace(readings)
+    rotation_t = xp.asarray(goal.rotation).T
+    position = rotation_t @ (readings.site_pos - xp.asarray(goal.position))
+    return xp.concatenate([position, euler_xyz(rotation_t @ readings.site_rot)])
 
 
 def analytic_jacobian(readings: Readings, goal: GoalFrame, angles: Array) -> Array:
     """J_A (6, nv) = [R_g^T J_p; T(phi)^-1 R_g^T J_r] at the Euler angles `angles` (3,)."""
-    rotation_t = jnp.asarray(goal.rotation).T
+    xp = _namespace(readings)
+    rotation_t = xp.asarray(goal.rotation).T
     translational = rotation_t @ readings.jacp
     rotational = inverse_euler_rate_map(angles) @ (rotation_t @ readings.jacr)
-    return jnp.concatenate([translational, rotational], axis=0)
+    return xp.concatenate([translational, rotational], axis=0)
 
 
 def task_inertia(mass_matrix: Array, jacobian: Array) -> Array:
     """Lambda = (J M^-1 J^T)^-1 (D, D), symmetric positive definite away from singularities."""
-    mass_factor = jsl.cho_factor(mass_matrix)
-    mobility = jacobian @ jsl.cho_solve(mass_factor, jacobian.T)  # J M^-1 J^T
-    inertia = jsl.cho_solve(jsl.cho_factor(mobility), jnp.eye(jacobian.shape[0], dtype=mobility.dtype))
+    xp = namespace(mass_matrix, jacobian)
+    mobility = jacobian @ cholesky_solver(mass_matrix)(jacobian.T)  # J M^-1 J^T
+    inertia = cholesky_solver(mobility)(xp.eye(jacobian.shape[0], dtype=mobility.dtype))
     return 0.5 * (inertia + inertia.T)
 
 
@@ -165,3 +184,7 @@ def joint_torque(
 ) -> Array:
     """The joint torque tau (nv,) = J_A^T u - k_N M qd_N for a task-space wrench u (6,)."""
     return jacobian.T @ wrench + null_space_damping(readings, jacobian, inertia, gain=null_space_gain)
+
+
+def _namespace(readings: Readings) -> ModuleType:
+    return namespace(readings.site_pos, readings.jacp)

@@ -13,12 +13,12 @@ from pathlib import Path
 from typing import override
 
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import mujoco
 import numpy as np
 
 from imogic_jax.arrays import Array
 from imogic_jax.passivity import HoldModel
+from imogic_jax.policy import namespace
 from imogic_jax.tasks import operational_space
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing
 from imogic_jax.tasks.rewards import RewardWeights, final_factor, force_cost, log_shaped_cost
@@ -132,35 +132,54 @@ class PegInHole(Task):
     @override
     def observe(self, readings: Readings) -> Observation:
         task = operational_space.task_space(readings, self.goal)
-        return Observation(s=task.s, sd=task.sd, inertia=task.inertia)
+        return Observation(s=task.s, sd=task.sd, inertia=task.inertia, jacobian=task.jacobian)
 
     @override
     def command(self, readings: Readings, observation: Observation, wrench: Array) -> Array:
         """Motor controls (nu = nv, gear 1): tau = J_A^T u - k_N M qd_N (gravity: the plant's)."""
-        jacobian = operational_space.analytic_jacobian(readings, self.goal, observation.s[3:])
+        jacobian = self._jacobian(readings, observation)
         return operational_space.joint_torque(
             readings, jacobian, observation.inertia, wrench, null_space_gain=self.null_space_gain
         )
 
     @override
-    def hold_model(self, readings: Readings, observation: Observation) -> HoldModel:
-        """First order with M(q) frozen over the period.
+    def hold_model(self, readings: Readings, observation: Observation, period: float | None = None) -> HoldModel:
+        """First order with M(q) frozen over the period (default: the control period).
 
         dq = T qd + (T^2 / 2) M^-1 (tau - bias + passive), tau = J_A^T u + tau_N; the gate's
         misprediction is O(T^3), and the tank books it.
         """
-        jacobian = operational_space.analytic_jacobian(readings, self.goal, observation.s[3:])
+        jacobian = self._jacobian(readings, observation)
         null_space = operational_space.null_space_damping(
             readings, jacobian, observation.inertia, gain=self.null_space_gain)
-        period = self.control_dt
-        factor = jsl.cho_factor(readings.mass_matrix)
-        acceleration = jsl.cho_solve(factor, null_space - readings.bias + readings.passive)
+        period = self.control_dt if period is None else period
+        solve = operational_space.cholesky_solver(readings.mass_matrix)
+        acceleration = solve(null_space - readings.bias + readings.passive)
         return HoldModel(
             drift=period * readings.qvel + 0.5 * period**2 * acceleration,
-            response=0.5 * period**2 * jsl.cho_solve(factor, jacobian.T),
+            response=0.5 * period**2 * solve(jacobian.T),
             jacobian=jacobian,
             torque_offset=null_space,
         )
+
+    def _jacobian(self, readings: Readings, observation: Observation) -> Array:
+        if observation.jacobian is not None:
+            return observation.jacobian
+        return operational_space.analytic_jacobian(readings, self.goal, observation.s[3:])
+
+    @override
+    def workspace_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The tip's workspace box in the goal frame (m) and +-`workspace_max_angle` (rad), (6,) each."""
+        angle = np.full(3, self.workspace_max_angle)
+        return (np.concatenate([self.workspace_low, -angle]), np.concatenate([self.workspace_high, angle]))
+
+    @override
+    def return_waypoints(self, s: np.ndarray) -> list[np.ndarray]:
+        """Straight up to the start's height, upright (out of the hole first), when below it."""
+        start = np.asarray(self._start_tip - self.goal.position) @ self.goal.rotation
+        if s[2] >= start[2]:
+            return []
+        return [np.array([s[0], s[1], start[2], 0.0, 0.0, 0.0])]
 
     @override
     def inertia_samples(self) -> np.ndarray:
@@ -207,12 +226,13 @@ class PegInHole(Task):
 
         A tip below the rim's height outside the walls is on the table, not in the hole.
         """
-        inside = jnp.all(jnp.abs(observation.s[:2]) <= self.hole_half_width)
+        xp = namespace(observation.s)
+        inside = xp.all(xp.abs(observation.s[:2]) <= self.hole_half_width)
         return inside & (self.insertion_depth(observation) >= self.success_depth)
 
     @override
     def position_error(self, observation: Observation) -> Array:
-        return jnp.linalg.norm(observation.s[:3])
+        return namespace(observation.s).linalg.norm(observation.s[:3])
 
     # ---- start states -----------------------------------------------------------------------
 

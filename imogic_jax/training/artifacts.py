@@ -8,6 +8,7 @@ a trainer, so that any ask/tell loop can produce the same outputs.
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -133,11 +134,16 @@ def _certificate_and_layer_totals(records: list[dict[str, Any]]) -> dict[str, An
 
 
 def rollouts_from_starts(task: Task, params: policy.IMogicParams, *, backend: str, num_random_starts: int,
-                         seed: int, layer: Layer = DEFAULT_LAYER) -> Rollouts:
-    """One parameter set from the nominal start (rollout 0) and from random starts (1, 2, ...)."""
+                         seed: int, layer: Layer = DEFAULT_LAYER, engine: Callable | None = None) -> Rollouts:
+    """One parameter set from the nominal start (rollout 0) and from random starts (1, 2, ...).
+
+    `engine`: one to use instead of a simulation engine (a robot: from the nominal start only).
+    """
     rng = np.random.default_rng(seed)
-    starts = np.concatenate([task.initial_qpos()[None], task.sample_initial_qpos(rng, num_random_starts)])
-    engine = make_rollout(task, backend=backend, num_rollouts=len(starts), layer=layer)
+    random_starts = task.sample_initial_qpos(rng, num_random_starts) if engine is None else np.empty((0, task.model.nq))
+    starts = np.concatenate([task.initial_qpos()[None], random_starts])
+    if engine is None:
+        engine = make_rollout(task, backend=backend, num_rollouts=len(starts), layer=layer)
     batch = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], len(starts), axis=0), params)
     return jax.device_get(engine(batch, starts))
 
@@ -155,7 +161,7 @@ def evaluate_deployed(rollouts: Rollouts, kind: str, certificate: dict[str, Any]
 
 
 def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogicParams, *,
-           wall_s: float, certificate: dict[str, Any] | None = None) -> dict[str, Any]:
+           wall_s: float, certificate: dict[str, Any] | None = None, engine: Callable | None = None) -> dict[str, Any]:
     """Evaluates the deployed policy, draws the figures and the video, writes summary.json.
 
     Args:
@@ -165,6 +171,8 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
         deploy: the deployed parameter set (one set, no batch axis).
         wall_s: the training's wall time so far (s).
         certificate: the deployed policy's hold certificate (`deployment.certify`), if any.
+        engine: the engine that evaluates the deployed policy instead of a simulation (a robot:
+            once, from its start).
 
     Returns:
         summary.json's content.
@@ -172,7 +180,8 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
     tick = time.perf_counter()
     run_dir = Path(run_dir)
     rollouts = rollouts_from_starts(task, deploy, backend=config.backend, num_random_starts=config.num_random_starts,
-                                    seed=config.seed, layer=Layer.from_mode(config.passivity, config.tank_capacity))
+                                    seed=config.seed, layer=Layer.from_mode(config.passivity, config.tank_capacity),
+                                    engine=engine)
     metrics_by_seed = read_metrics(run_dir)
     if config.figures:
         draw_figures(run_dir / FIGURES_DIR, task, metrics_by_seed[config.seed], metrics_by_seed, deploy, rollouts,

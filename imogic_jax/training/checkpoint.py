@@ -2,8 +2,10 @@
 
 Every iteration, orbax saves two items under `<run>/checkpoints/<iteration>/`:
 - `state`: the search state of every seed (leading axis num_seeds), best-so-far included;
-- `meta`: JSON with the schema version, task, K, D, the configuration, and the deterministic
-  policy to deploy (`imogic_jax.deployment`, which reads it without orbax).
+- `meta`: JSON with the schema version, task, K, D, the configuration, the deterministic
+  policy to deploy with its hold certificate, the distribution mean and the best elite, and the
+  iteration's population with its returns (`imogic_jax.deployment`, which reads it without
+  orbax).
 """
 
 from collections.abc import Mapping

@@ -10,6 +10,8 @@ from collections.abc import Mapping
 from typing import Any
 
 from imogic_jax import search
+from imogic_jax.executor.config import RobotConfig
+from imogic_jax.executor.safety import Limits
 from imogic_jax.initialization import HOLD_MARGIN, INITS
 from imogic_jax.rollout.backends import BACKENDS
 from imogic_jax.rollout.step import DEFAULT_TANK_CAPACITY, PASSIVITY_MODES
@@ -18,6 +20,7 @@ from imogic_jax.validation import is_int, is_number, reject_unknown, require
 
 DEPLOY_CHOICES = ("mean", "best_elite")
 ALGOS = ("imogic",)
+TRAIN_BACKENDS = (*BACKENDS, "robot")  # robot: each rollout on a robot through the executor
 
 
 def _require(condition: bool, key: str, value: Any, allowed: str) -> None:
@@ -85,6 +88,15 @@ class TrainConfig:
     video: bool = True
     figures: bool = True
     resume: bool | str = False
+    # The paper's stopping condition (sec. V-C): stop after an iteration with at least this many
+    # successful rollouts (in every seed) once the mean return has plateaued: over the last
+    # `stop_plateau_iterations` iterations it varied by at most `stop_plateau_tolerance` of its size.
+    stop_successes: int | None = None
+    stop_plateau_iterations: int = 3
+    stop_plateau_tolerance: float = 0.05
+    # backend=robot only (None otherwise): the robot and the safety limits.
+    robot: RobotConfig | None = None
+    limits: Limits | None = None
 
     def __post_init__(self):
         """Checks every value; raises ValueError naming the key, the value and what is allowed."""
@@ -117,7 +129,16 @@ class TrainConfig:
                      and all(isinstance(p, tuple) and len(p) == len(points[0]) for p in points)
                      and all(is_number(x) for p in points for x in p), "init_attractors", points,
                      f"null, or K = {self.K} points of D finite coordinates each (goal frame)")
-        _require(self.backend in BACKENDS, "backend", self.backend, f"one of {BACKENDS}")
+        _require(self.backend in TRAIN_BACKENDS, "backend", self.backend, f"one of {TRAIN_BACKENDS}")
+        _require((self.robot is not None and self.limits is not None) == (self.backend == "robot"), "robot",
+                 self.robot, "a robot and limits with backend=robot, none otherwise")
+        _require(self.stop_successes is None or (is_int(self.stop_successes)
+                                                 and 1 <= self.stop_successes <= self.num_samples),
+                 "stop_successes", self.stop_successes, f"null or an integer in [1, num_samples = {self.num_samples}]")
+        _require(is_int(self.stop_plateau_iterations) and self.stop_plateau_iterations >= 1,
+                 "stop_plateau_iterations", self.stop_plateau_iterations, "an integer >= 1")
+        _require(is_number(self.stop_plateau_tolerance) and self.stop_plateau_tolerance >= 0,
+                 "stop_plateau_tolerance", self.stop_plateau_tolerance, "a finite number >= 0")
         _require(self.stability in search.STABILITY_MODES, "stability", self.stability,
                  f"one of {search.STABILITY_MODES}")
         _require(is_number(self.hold_margin) and self.hold_margin >= 1, "hold_margin", self.hold_margin,
@@ -140,8 +161,9 @@ class TrainConfig:
     def from_dict(cls, values: Mapping[str, Any]) -> "TrainConfig":
         """Builds the config from Hydra's composed (resolved, plain) dict.
 
-        `values["task"]` is the task group's dict: `name` plus constructor options; `algo` and
-        `backend` are their groups' dicts. Unknown keys are errors.
+        `values["task"]` is the task group's dict: `name` plus constructor options; `algo`,
+        `backend`, `robot` and `limits` are their groups' dicts (the last two kept only with
+        backend=robot). Unknown keys are errors.
         """
         values = dict(values)
         task = dict(values.pop("task"))
@@ -149,12 +171,22 @@ class TrainConfig:
         backend = values.pop("backend", "auto")
         if isinstance(backend, Mapping):
             backend = backend["name"]
+        robot, limits = values.pop("robot", None), values.pop("limits", None)
+        if backend == "robot":
+            values["robot"] = RobotConfig.from_dict(robot or {})
+            values["limits"] = Limits.from_dict(dict(limits or {}))
         _reject_unknown(values, {f.name for f in dataclasses.fields(cls)} - {"task", "task_options", "algo",
                                                                               "backend"}, "")
         _reject_unknown(algo, {f.name for f in dataclasses.fields(AlgoConfig)}, "algo.")
         if values.get("init_attractors") is not None:
             values["init_attractors"] = tuple(tuple(point) for point in values["init_attractors"])
         return cls(task=task.pop("name"), task_options=task, algo=AlgoConfig(**algo), backend=backend, **values)
+
+    @staticmethod
+    def defaults() -> dict[str, Any]:
+        """The keys that have a default, with it (JSON-ready)."""
+        return {field.name: field.default for field in dataclasses.fields(TrainConfig)
+                if field.default is not dataclasses.MISSING and not dataclasses.is_dataclass(field.default)}
 
     def to_dict(self) -> dict[str, Any]:
         """The config as JSON-ready nested dicts (the form stored with checkpoints)."""
@@ -169,6 +201,9 @@ class TrainConfig:
         algo = AlgoConfig(**values.pop("algo"))
         if values.get("init_attractors") is not None:
             values["init_attractors"] = tuple(tuple(point) for point in values["init_attractors"])
+        if values.get("robot") is not None:
+            values["robot"] = RobotConfig(**values["robot"])
+            values["limits"] = Limits(**values["limits"])
         return cls(algo=algo, **values)
 
 

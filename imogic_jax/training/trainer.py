@@ -176,9 +176,16 @@ class Trainer:
         self.search_params = search_params(config, self.hold_spec)
         self.num_seeds = config.num_seeds
         self.layer = Layer.from_mode(config.passivity, config.tank_capacity)
-        self.engine = make_rollout(
-            self.task, backend=config.backend, num_rollouts=self.num_seeds * config.num_samples, layer=self.layer
-        )
+        self.engine: Callable[..., Rollouts]
+        if config.backend == "robot":
+            from imogic_jax.executor.robot_rollouts import RobotRollouts
+
+            assert config.robot is not None and config.limits is not None  # TrainConfig checks
+            self.engine = RobotRollouts(self.task, robot=config.robot, limits=config.limits, layer=self.layer,
+                                        run_dir=self.run_dir, log=log)
+        else:
+            self.engine = make_rollout(self.task, backend=config.backend,
+                                       num_rollouts=self.num_seeds * config.num_samples, layer=self.layer)
         self.initial_qpos = np.tile(self.task.initial_qpos(), (self.num_seeds * config.num_samples, 1))
         self._ask = jax.jit(jax.vmap(search.ask, in_axes=(0, 0, None)))
         self._tell = jax.jit(jax.vmap(search.tell, in_axes=(0, 0, 0, None)))
@@ -188,13 +195,32 @@ class Trainer:
         self.checkpointer = Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
         self._hold_record: dict[str, Any] | None = None
 
+    def close(self) -> None:
+        """Closes the checkpointer and, on a robot, ends the session (STOP)."""
+        self.checkpointer.close()
+        close = getattr(self.engine, "close", None)
+        if close is not None:
+            close()
+
     # -- state ---------------------------------------------------------------------------------
     def fresh_state(self) -> search.SearchState:
         """Every seed's initial search state, stacked (leading axis num_seeds)."""
         return _stack([initial_state(self.config, self.task, self.hold_spec)] * self.num_seeds)
 
-    def meta(self, state: search.SearchState) -> dict[str, Any]:
-        """The checkpoint's JSON item: what the run is, and the policy it deploys."""
+    def meta(self, state: search.SearchState, population: policy.IMogicParams | None = None,
+             returns: np.ndarray | None = None) -> dict[str, Any]:
+        """The checkpoint's JSON item: what the run is, and the policies it can deploy.
+
+        Args:
+            state: every seed's search state after the iteration.
+            population: the iteration's population, (num_seeds, N_s, ...) leaves; its first
+                seed's members are stored (`deployment.stored_policy` by index).
+            returns: their returns, (num_seeds, N_s).
+        """
+        first_seed = jax.tree.map(lambda leaf: leaf[0], state)
+        members = [] if population is None else [
+            params_to_json(jax.tree.map(lambda leaf, i=index: np.asarray(leaf[0, i]), population))
+            for index in range(int(population.sharpness.shape[1]))]
         return {
             "task": self.task.name,
             "K": self.config.K,
@@ -203,6 +229,10 @@ class Trainer:
             "config": self.config.to_dict(),
             "deploy": self.config.deploy,
             "deploy_policy": params_to_json(deploy_params(self.config, state)),
+            "policies": {"mean": params_to_json(search.mean_params(first_seed)),
+                         "best_elite": params_to_json(first_seed.best_params)},
+            "population": members,
+            "population_returns": [] if returns is None else [_json_number(value) for value in returns[0]],
             "control_dt": self.task.timing.control_dt,
             **self._certificate_meta(deploy_params(self.config, state)),
         }
@@ -238,7 +268,9 @@ class Trainer:
                     f"resume: checkpoint {self.checkpointer.directory / str(latest)} has {key}={meta.get(key)!r}, "
                     f"this run has {key}={value!r}; resume it with the same task, K and seeds"
                 )
-        stored, current = meta["config"], self.config.to_dict()
+        # A key the checkpoint's version did not have yet counts as its default.
+        defaults = TrainConfig.defaults()
+        stored, current = {**defaults, **meta["config"]}, self.config.to_dict()
         for key in sorted((set(stored) | set(current)) - RESUMABLE_CHANGES):
             if json.loads(json.dumps(stored.get(key))) != json.loads(json.dumps(current.get(key))):
                 raise CheckpointError(
@@ -340,6 +372,29 @@ class Trainer:
         return records
 
 
+def learned(config: TrainConfig, history: list[list[dict[str, Any]]]) -> bool:
+    """The paper's stopping condition (sec. V-C) after the last iteration of `history`.
+
+    At least `stop_successes` successful rollouts in the last iteration of every seed, and the mean
+    return plateaued: over the last `stop_plateau_iterations` + 1 iterations it varied by at most
+    `stop_plateau_tolerance` times its mean magnitude. `history` holds one list of per-seed records
+    per iteration.
+    """
+    window = config.stop_plateau_iterations + 1
+    if config.stop_successes is None or len(history) < window:
+        return False
+    for seed_index in range(config.num_seeds):
+        last = history[-1][seed_index]
+        if round(last["success_rate"] * config.num_samples) < config.stop_successes:
+            return False
+        returns = [records[seed_index]["return_mean"] for records in history[-window:]]
+        if any(value is None for value in returns):
+            return False
+        if max(returns) - min(returns) > config.stop_plateau_tolerance * abs(float(np.mean(returns))):
+            return False
+    return True
+
+
 def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = print) -> dict[str, Any] | None:
     """Runs (or resumes) training in `run_dir`; returns the summary, or None if interrupted.
 
@@ -354,8 +409,20 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     trainer = Trainer(config, run_dir, log=log)
+    try:
+        return _train(trainer, config, run_dir, log)
+    finally:
+        trainer.close()
+
+
+def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[str], None]) -> dict[str, Any] | None:
     metrics_path = run_dir / METRICS_FILE
-    if config.resume:
+    if config.resume and config.backend == "robot" and trainer.checkpointer.latest_iteration() is None:
+        # Stopped during the first iteration: its finished rollouts are in the robot's journal.
+        state, done = trainer.fresh_state(), 0
+        metrics_path.write_text("")
+        log(f"resuming {run_dir} before its first checkpoint: finished rollouts come from the robot's journal")
+    elif config.resume:
         state, done = trainer.restore()
         truncate_metrics(metrics_path, done)
         log(f"resuming {run_dir} after iteration {done}")
@@ -368,6 +435,7 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
         state, done = trainer.fresh_state(), 0
         metrics_path.write_text("")
     started = time.perf_counter()
+    history = _records_by_iteration(metrics_path)
     with _Interrupt() as interrupt, metrics_path.open("a") as metrics_file:
         for iteration in range(done, config.iterations):
             tick = time.perf_counter()
@@ -376,16 +444,31 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
             # Metrics before the checkpoint: a kill in between leaves a record that resume drops.
             metrics_file.writelines(json.dumps(record) + "\n" for record in records)
             metrics_file.flush()
+            history.append(records)
             if iteration == 0:
                 artifacts.save_first_iteration(run_dir, population, rollouts)
-            trainer.checkpointer.save(iteration + 1, state, trainer.meta(state))
+            trainer.checkpointer.save(iteration + 1, state, trainer.meta(
+                state, population, np.asarray(rollouts.total_return).reshape(trainer.num_seeds, -1)))
             log(progress_line(trainer.task.name, records, config.iterations))
             if interrupt.requested:
                 log(f"interrupted after iteration {iteration + 1}: checkpoint saved; continue with "
                     f"resume={run_dir}")
-                trainer.checkpointer.close()
                 return None
-    trainer.checkpointer.close()
+            if learned(config, history):
+                log(f"stopping after iteration {iteration + 1}: at least {config.stop_successes} of "
+                    f"{config.num_samples} rollouts succeeded and the return has plateaued (stop_successes)")
+                break
     deploy = deploy_params(config, state)
+    evaluation_engine = trainer.engine if config.backend == "robot" else None
     return artifacts.finish(run_dir, config, trainer.task, deploy, wall_s=time.perf_counter() - started,
-                            certificate=trainer.meta(state).get("certificate"))
+                            certificate=trainer.meta(state).get("certificate"), engine=evaluation_engine)
+
+
+def _records_by_iteration(metrics_path: Path) -> list[list[dict[str, Any]]]:
+    """The records already in metrics.jsonl (a resumed run), grouped per iteration."""
+    by_iteration: dict[int, list[dict[str, Any]]] = {}
+    for line in metrics_path.read_text().splitlines():
+        if line.strip():
+            record = json.loads(line)
+            by_iteration.setdefault(record["iteration"], []).append(record)
+    return [by_iteration[key] for key in sorted(by_iteration)]

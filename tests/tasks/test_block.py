@@ -165,7 +165,7 @@ def test_observation(tasks):
     data.qvel[:] = [0.3, -0.2]
     readings = readings_from_mjdata(task.model, data, task.site_id)
     observation = jax.jit(task.observe)(jax.tree.map(jnp.asarray, readings))
-    assert [x.shape for x in observation] == [(2,), (2,), (2, 2)]
+    assert [x.shape for x in observation[:3]] == [(2,), (2,), (2, 2)] and observation.jacobian is None
     np.testing.assert_allclose(observation.s, [0.25 - GOAL[0], -0.40 - GOAL[1]], atol=1e-6)
     np.testing.assert_allclose(observation.sd, [0.3, -0.2], atol=1e-6)
     np.testing.assert_allclose(observation.inertia, MASS * np.eye(2), rtol=1e-6)

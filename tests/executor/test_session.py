@@ -1,0 +1,261 @@
+"""The executor against the simulated robot on loopback: a nominal run to success, each fault with
+its reaction and stop reason within its stated number of periods, refused checkpoints with
+nothing sent, bad packets counted, SIGTERM, and a complete record after every stop.
+
+Each test runs the simulated robot as a child process in real time (2 to 3 s each)."""
+
+import json
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from imogic_jax.cli.execute import compose_config
+from imogic_jax.deployment import CheckpointError
+from imogic_jax.executor import log as tick_log
+from imogic_jax.executor import protocol
+from imogic_jax.executor.arming import ArmingError
+from imogic_jax.executor.session import deploy
+
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "fixtures" / "checkpoints"
+REPO = Path(__file__).resolve().parents[2]
+PERIOD_NS = 10_000_000  # 100 Hz
+
+
+def run(tmp_path: Path, task: str, *overrides: str, checkpoint: Path | None = None) -> tuple[dict, dict]:
+    """Deploys a fixture checkpoint; returns the report and the per-tick log."""
+    checkpoint = checkpoint or CHECKPOINTS / task
+    config = compose_config(f"checkpoint={checkpoint}", "progress_s=0", *overrides)
+    out = tmp_path / "run"
+    report = deploy(config, out, log=lambda _line: None)
+    assert json.loads((out / tick_log.REPORT_FILE).read_text()) == json.loads(json.dumps(report))
+    logged = tick_log.read_log(out / tick_log.LOG_FILE)
+    # Nothing lost: every tick is in the log (the one a limit stopped flagged STOPPING), and the figure is drawn.
+    assert len(logged["time_s"]) == report["ticks"]
+    assert bool(logged["flags"][-1] & tick_log.STOPPING) == _stopped_on_a_tick(report)
+    assert (out / tick_log.FIGURE_FILE).stat().st_size > 0
+    return report, logged
+
+
+def _stopped_on_a_tick(report: dict) -> bool:
+    """A limit that stopped the run logged its tick (STOPPING) without sending it."""
+    return report["stopped_by"].startswith(("workspace", "speed", "angular", "clipping", "tank"))
+
+
+def periods_between(start_ns: int, end_ns: int) -> float:
+    return (end_ns - start_ns) / PERIOD_NS
+
+
+def test_a_peg_policy_inserts_through_the_executor_with_a_complete_record(tmp_path):
+    report, logged = run(tmp_path, "peg_in_hole", "duration_s=2.3")
+    assert report["stopped_by"] == "duration" and not report["safety_stop"]
+    assert report["success"] and report["final_error"] < 0.01
+    assert 225 <= report["ticks"] <= 230 and report["rate_hz"] == 100.0
+    assert report["packets_lost"] == 0 and report["packets_malformed"] == 0 and report["stale_ticks"] == 0
+    assert report["certificate"]["certified"] and report["policy"] == "deploy"
+    assert report["ticks_above_bound_free"] == 0  # V <= V_0 + Z_0 outside contact
+    assert report["ticks_in_contact"] > 0  # and it did touch the hole
+    for key in ("lateness_us", "compute_us", "state_age_us"):
+        assert set(report[key]) == {"p50", "p99", "max"} and report[key]["max"] is not None
+    assert report["sim_robot"]["stopped_by"] == "stop command"
+    np.testing.assert_allclose(np.diff(logged["time_s"]), 0.01, atol=0.003)  # a fixed rate
+    assert np.all(np.isfinite(logged["V"])) and np.all(np.isfinite(logged["torque0"]))
+
+
+def test_a_fifth_of_the_states_dropped_is_counted_and_the_run_goes_on(tmp_path):
+    report, _ = run(tmp_path, "block_task1", "duration_s=1.5", "robot.sim.drop=0.2")
+    assert report["stopped_by"] == "duration"
+    lost = report["packets_lost"] / (report["packets_lost"] + report["packets_received"])
+    assert 0.12 < lost < 0.28, lost
+    assert report["sim_robot"]["states_dropped"] > 0
+
+
+def test_a_30_ms_stall_is_met_by_hold_within_three_periods_and_the_run_resumes(tmp_path):
+    report, logged = run(tmp_path, "block_task1", "duration_s=1.5", "robot.sim.stall_at_s=0.5",
+                         "robot.sim.stall_ms=30")
+    assert report["stopped_by"] == "duration" and report["stale_ticks"] >= 1
+    holds = np.flatnonzero(logged["flags"] & tick_log.HOLD)
+    first_hold_ns = report["log_time_origin_ns"] + round(logged["time_s"][holds[0]] * 1e9)
+    assert periods_between(report["sim_robot"]["events"]["stall_ns"], first_hold_ns) <= 3.2
+    assert np.all(logged["state_age_us"][holds] > 2 * PERIOD_NS / 1e3)  # HOLD only for states older than 2 T
+    after = logged["flags"][holds[-1] + 1:]
+    assert after.size > 50 and not np.any(after & tick_log.HOLD)  # torque control again
+
+
+def test_a_burst_of_nan_states_stops_within_one_period(tmp_path):
+    report, _ = run(tmp_path, "block_task1", "duration_s=1.5", "robot.sim.nan_at_s=0.5", "robot.sim.nan_packets=5")
+    assert report["stopped_by"].startswith("non-finite state") and report["safety_stop"]
+    assert periods_between(report["sim_robot"]["events"]["nan_ns"], report["stop_ns"]) <= 1.5
+    assert report["sim_robot"]["stopped_by"] == "stop command"  # the robot got STOP
+
+
+def test_a_disconnect_holds_after_two_periods_and_stops_at_the_timeout(tmp_path):
+    report, logged = run(tmp_path, "block_task1", "duration_s=2.0", "robot.sim.disconnect_at_s=0.5")
+    assert report["stopped_by"].startswith("state timeout") and report["safety_stop"]
+    assert report["stale_ticks"] >= 7  # HOLD from 2 periods to the 10-period timeout
+    gone_ns = report["sim_robot"]["events"]["disconnect_ns"]
+    assert periods_between(gone_ns, report["stop_ns"]) <= 10 + 1.5
+    holds = np.flatnonzero(logged["flags"] & tick_log.HOLD)
+    first_hold_ns = report["log_time_origin_ns"] + round(logged["time_s"][holds[0]] * 1e9)
+    assert periods_between(gone_ns, first_hold_ns) <= 3.2
+
+
+def test_a_goal_outside_the_workspace_stops_the_tick_it_is_left(tmp_path):
+    report, logged = run(tmp_path, "block_task1", "duration_s=3.0", "goal=[1.0,0.0]", "limits.speed=50")
+    assert report["stopped_by"].startswith("workspace: s[0]") and report["safety_stop"]
+    stop = logged["flags"] & tick_log.STOPPING
+    assert stop[-1] and not np.any(stop[:-1])
+    high = 1.20 - 0.40 + 0.05  # the block's workspace edge in s, plus the margin
+    assert logged["s0"][-1] > high and logged["s0"][-2] <= high  # stopped at the first tick outside
+
+
+def test_a_push_is_absorbed_without_a_stop(tmp_path):
+    report, logged = run(tmp_path, "block_task1", "duration_s=2.0", "robot.sim.push_at_s=1.0",
+                         "robot.sim.push_force=-100", "robot.sim.push_ms=50")
+    assert report["stopped_by"] == "duration" and not report["safety_stop"]
+    push_s = (report["sim_robot"]["events"]["push_ns"] - report["log_time_origin_ns"]) / 1e9
+    after = logged["time_s"] > push_s
+    energy = logged["V"][after]
+    peak = int(np.argmax(energy))
+    assert energy[peak] > 10 * max(logged["V"][~after][-1], 1e-9)  # the push put energy in
+    assert energy[-1] < 0.5 * energy[peak]  # and the policy takes it out again
+
+
+def _tampered(tmp_path: Path, change) -> Path:
+    copy = tmp_path / "tampered"
+    shutil.copytree(CHECKPOINTS / "block_task1", copy)
+    path = copy / "checkpoints" / "50" / "meta" / "metadata"
+    meta = json.loads(path.read_text())
+    change(meta)
+    path.write_text(json.dumps(meta))
+    return copy
+
+
+def _negative_stiffness(meta):
+    meta["deploy_policy"]["base_stiffness"] = [[-1.0, 0.0], [0.0, 1.0]]
+
+
+def _overdamped(meta):
+    meta["deploy_policy"]["base_damping"] = (np.asarray(meta["deploy_policy"]["base_damping"]) * 100).tolist()
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (_negative_stiffness, "eq. \\(6\\)"),
+    (_overdamped, "kappa"),
+    (lambda meta: meta.update(schema_version=99), "schema version 99"),
+    (lambda meta: meta["deploy_policy"].pop("attractors"), "lacks attractors"),
+])
+def test_a_tampered_checkpoint_is_refused_before_anything_is_sent(tmp_path, change, message):
+    checkpoint = _tampered(tmp_path, change)
+    with pytest.raises(CheckpointError, match=message):
+        run(tmp_path, "block_task1", checkpoint=checkpoint)
+    assert not (tmp_path / "run" / "sim_robot.json").exists()  # no robot was started, nothing sent
+
+
+def test_a_checkpoint_for_another_task_is_refused(tmp_path):
+    with pytest.raises(CheckpointError, match="for task 'block_task1', the robot's task is 'peg_in_hole'"):
+        run(tmp_path, "block_task1", "robot.task=peg_in_hole")
+    with pytest.raises(CheckpointError, match="expects K = 3"):
+        run(tmp_path, "block_task1", "K=3")
+    with pytest.raises(CheckpointError, match="no checkpoint under"):
+        run(tmp_path, "block_task1", checkpoint=tmp_path / "nowhere")
+
+
+def test_a_first_command_above_the_limits_refuses_to_arm_and_stops_the_robot(tmp_path):
+    with pytest.raises(ArmingError, match="exceeds limits.wrench = 1"):
+        run(tmp_path, "block_task1", "limits.wrench=1")
+    report = json.loads((tmp_path / "run" / "sim_robot.json").read_text())
+    assert report["stopped_by"] == "stop command" and "first_command_ns" in report["events"]
+
+
+class FakeRobot(threading.Thread):
+    """A robot that sends a fixed state at 500 Hz, and garbage, an old version and a stranger's state."""
+
+    def __init__(self, qpos, qvel):
+        super().__init__(daemon=True)
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.bind(("127.0.0.1", 0))
+        self.stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.stranger.bind(("127.0.0.1", 0))
+        self.executor: tuple[str, int] | None = None
+        self.qpos, self.qvel = qpos, qvel
+        self.stopped = threading.Event()
+
+    def run(self):
+        sequence = 0
+        while not self.stopped.is_set():
+            if self.executor is not None:
+                sequence += 1
+                now = time.monotonic_ns()
+                self.socket.sendto(protocol.encode_state(sequence, now, now, self.qpos, self.qvel), self.executor)
+                if sequence % 50 == 0:
+                    self.socket.sendto(b"not a message", self.executor)
+                    old = bytearray(protocol.encode_state(sequence, now, now, self.qpos, self.qvel))
+                    old[4:6] = (0).to_bytes(2, "little")
+                    self.socket.sendto(bytes(old), self.executor)
+                    self.stranger.sendto(protocol.encode_state(1, now, now, self.qpos, self.qvel), self.executor)
+            time.sleep(0.002)
+
+
+def test_malformed_old_version_and_foreign_packets_are_dropped_and_counted(tmp_path):
+    from imogic_jax.tasks import make_task
+
+    task = make_task("block_task1")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    robot = FakeRobot(task.initial_qpos(), np.zeros(2))
+    robot.executor = ("127.0.0.1", port)
+    robot.start()
+    try:
+        report, _ = run(tmp_path, "block_task1", "robot=udp", "robot.task=block_task1", f"robot.bind=127.0.0.1:{port}",
+                        f"robot.address=127.0.0.1:{robot.socket.getsockname()[1]}", "duration_s=0.6")
+    finally:
+        robot.stopped.set()
+        robot.join()
+    assert report["stopped_by"] == "duration"
+    assert report["packets_malformed"] >= 4 and report["packets_foreign"] >= 2  # both kinds per 100 ms
+    assert report["sim_robot"] is None and report["robot"] == "udp"
+
+
+def test_sigterm_stops_with_stop_sent_and_a_complete_record(tmp_path):
+    out = tmp_path / "cli"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "imogic_jax.executor", f"checkpoint={CHECKPOINTS / 'block_task1'}", "duration_s=30",
+         "progress_s=0", f"hydra.run.dir={out}"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 90
+    while not (out / tick_log.LOG_FILE).exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    process.send_signal(signal.SIGTERM)
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 1, output
+    report = json.loads((out / tick_log.REPORT_FILE).read_text())
+    assert report["stopped_by"] == "interrupt (SIGTERM)" and report["safety_stop"]
+    assert len(tick_log.read_log(out / tick_log.LOG_FILE)["time_s"]) == report["ticks"] > 50
+    assert report["sim_robot"]["stopped_by"] == "stop command"
+
+
+@pytest.mark.parametrize(("argument", "message"), [
+    ("duration_s=-1", "duration_s = -1"),
+    ("robot.gravity=none", "robot.gravity = 'none'"),
+    ("limits.speed=0", "limits.speed = 0"),
+    ("robot.sim.drop=2", "drop = 2"),
+    ("policy=worst", "policy = 'worst'"),
+])
+def test_a_bad_configuration_fails_at_the_boundary_naming_the_key(argument, message):
+    with pytest.raises(ValueError, match=message):
+        compose_config(f"checkpoint={CHECKPOINTS / 'block_task1'}", argument)
+
+
+def test_the_command_line_without_a_checkpoint_says_what_is_required():
+    result = subprocess.run([sys.executable, "-m", "imogic_jax.executor"], cwd=REPO, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2 and "checkpoint=PATH is required" in result.stderr
