@@ -93,7 +93,7 @@ def write_report(directory: Path, report: Mapping[str, Any]) -> Path:
 
 
 def draw(log: Mapping[str, np.ndarray], dim: int, path: Path, *, title: str) -> Path:
-    """V(t) and the tank, the trajectory s(t), and the timing histograms."""
+    """V(t) against V_0 + Z_0 with the tank, the trajectory s(t), and the timing histograms."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -101,10 +101,14 @@ def draw(log: Mapping[str, np.ndarray], dim: int, path: Path, *, title: str) -> 
     FigureCanvasAgg(fig)
     (ax_energy, ax_path), (ax_late, ax_compute) = fig.subplots(2, 2)
     time = log["time_s"]
-    ax_energy.plot(time, log["V"], label="V")
-    ax_energy.plot(time, log["tank"], label="tank level Z")
-    ax_energy.set(xlabel="time [s]", ylabel="energy [J]", title="Lyapunov energy and tank")
-    ax_energy.legend()
+    ax_energy.semilogy(time, log["V"], label="V")
+    ax_energy.semilogy(time, log["bound"], color="black", linestyle="--", linewidth=0.8, label="$V_0 + Z_0$")
+    ax_energy.set(xlabel="time [s]", ylabel="V [J]", title="Lyapunov energy (log) and tank")
+    ax_tank = ax_energy.twinx()
+    ax_tank.plot(time, log["tank"], color="tab:orange", label="tank level Z")
+    ax_tank.set_ylabel("Z [J]")
+    lines = ax_energy.get_legend_handles_labels()[0] + ax_tank.get_legend_handles_labels()[0]
+    ax_energy.legend(lines, [line.get_label() for line in lines], fontsize="small")
     for index in range(dim):
         ax_path.plot(time, log[f"s{index}"], label=f"$s_{index}$")
     ax_path.axhline(0.0, color="black", linewidth=0.8, linestyle=":")
