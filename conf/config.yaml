@@ -32,7 +32,7 @@ video: true
 figures: true
 resume: false           # true: continue the run in hydra.run.dir; or the path of a run directory
 stop_successes: null    # the paper's stopping condition on the robot: stop after an iteration with this many successes (10)
-stop_plateau_iterations: 3   # ... once the mean return varied by at most stop_plateau_tolerance over this many iterations
+stop_plateau_iterations: 3   # ... once the mean return varied by at most stop_plateau_tolerance over this many changes (this + 1 iterations)
 stop_plateau_tolerance: 0.05
 
 hydra:

@@ -101,6 +101,14 @@ def hold_record(*, control_dt: float, num_substeps: int, inertia_samples, goal_i
     }
 
 
+def task_hold_record(task, *, margin: float) -> dict[str, Any]:
+    """`hold_record` of a task (`imogic_jax.tasks.Task`: its timing and inertias) at `margin`."""
+    timing = task.timing
+    return hold_record(control_dt=timing.control_dt, num_substeps=timing.num_substeps,
+                       inertia_samples=task.inertia_samples(), goal_inertia=task.goal_inertia(),
+                       plant_damping=task.plant_damping(), margin=margin)
+
+
 def certify(params: policy.IMogicParams, record: Mapping[str, Any], *, control_dt: float | None = None
             ) -> dict[str, Any]:
     """The hold certificate (float64) and the held radii of one policy, JSON-ready.

@@ -44,6 +44,7 @@ import numpy as np
 from imogic_jax.arrays import Array
 from imogic_jax.policy import IMogicParams, impedance, namespace, potential_difference, potential_gradient
 
+DEFAULT_TANK_CAPACITY = 5e-4  # Z_0 = Z_max as a fraction of V_0 (P2)
 DISCRETE_GRADIENT_ITERATIONS = 4
 # The blend's fraction lam is the largest feasible point of a grid of BLEND_POINTS, refined
 # BLEND_STAGES times inside the last bracket (resolution BLEND_POINTS^-BLEND_STAGES = 1/512). Each

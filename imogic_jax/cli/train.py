@@ -8,46 +8,27 @@
     imogic-train hydra.run.dir=outputs/run1 resume=true
 
 Outputs go to Hydra's run directory: metrics.jsonl, summary.json, checkpoints/, figures/.
+Exit status 0 after a finished or interrupted run (a checkpoint saved), 1 after a stop on the
+robot (backend=robot: its finished rollouts are journaled, resume=true continues), 2 when the
+configuration or a checkpoint was refused.
 """
 
-import sys
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-import imogic_jax
+from imogic_jax.cli.hydra_config import CONFIG_DIR, compose, fail, plain
 
-
-def config_dir() -> str:
-    """The Hydra configuration: `imogic_jax/conf` in an installed wheel, `conf/` in a checkout."""
-    package = Path(imogic_jax.__file__).resolve().parent
-    for candidate in (package / "conf", package.parent / "conf"):
-        if (candidate / "config.yaml").is_file():
-            return str(candidate)
-    raise FileNotFoundError(f"no Hydra configuration (config.yaml) in {package / 'conf'} or {package.parent / 'conf'}")
-
-
-CONFIG_DIR = config_dir()
+PROGRAM = "imogic_jax"
 
 
 def compose_config(*overrides: str):
     """The `TrainConfig` that `imogic-train OVERRIDES...` runs (for notebooks and tests)."""
-    from hydra import compose, initialize_config_dir
-
     from imogic_jax.training.config import TrainConfig
 
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        composed = compose("config", overrides=list(overrides))
-    return TrainConfig.from_dict(_plain(composed))
-
-
-def _plain(cfg: DictConfig) -> dict:
-    """The composed configuration as plain, resolved dicts (the library never sees a DictConfig)."""
-    container = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(container, dict)  # the root of a Hydra config is a mapping
-    return {str(key): value for key, value in container.items()}
+    return TrainConfig.from_dict(compose("config", overrides))
 
 
 def run_directory(config, hydra_output: Path) -> Path:
@@ -60,11 +41,6 @@ def run_directory(config, hydra_output: Path) -> Path:
     return hydra_output
 
 
-def _fail(error: Exception) -> None:
-    print(f"imogic_jax: error: {error}", file=sys.stderr, flush=True)
-    raise SystemExit(2)
-
-
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig) -> None:
     """Validates the composed configuration, then trains (see the module docstring)."""
@@ -72,10 +48,10 @@ def main(cfg: DictConfig) -> None:
     from imogic_jax.training.config import TrainConfig
 
     try:
-        config = TrainConfig.from_dict(_plain(cfg))
+        config = TrainConfig.from_dict(plain(cfg))
         run_dir = run_directory(config, Path(HydraConfig.get().runtime.output_dir))
     except (ValueError, TypeError) as error:
-        _fail(error)
+        fail(PROGRAM, error)
     from imogic_jax.runtime import configure_runtime
 
     configure_runtime()
@@ -86,7 +62,13 @@ def main(cfg: DictConfig) -> None:
     try:
         summary = train(config, run_dir, log=lambda line: print(line, flush=True))
     except (CheckpointError, ValueError) as error:  # also bad task options met when building the task
-        _fail(error)
+        fail(PROGRAM, error)
+    except RuntimeError as error:
+        if config.backend != "robot":
+            raise
+        # A safety stop or an interrupt on the robot (the finished rollouts are journaled), or a
+        # robot state that forbids arming.
+        fail(PROGRAM, error, status=1)
     if summary is not None:
         final = summary["final_success_rate"]
         stability = summary["stability"]
@@ -99,4 +81,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

@@ -10,14 +10,14 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
+from imogic_jax.deployment import POLICY_CHOICES
 from imogic_jax.executor.controller import GRAVITY_MODES
-from imogic_jax.executor.link import parse_address
 from imogic_jax.executor.safety import Limits
 from imogic_jax.executor.sim_robot import SimConfig
+from imogic_jax.executor.transport import parse_address
 from imogic_jax.validation import is_int, is_number, reject_unknown, require
 
 ROBOT_KINDS = ("sim", "udp")
-POLICY_CHOICES = ("deploy", "mean", "best_elite")  # or an integer: that member of the last population
 PASSIVITY_CHOICES = ("tank", "off")
 # The simulated robot's options that the executor sets itself.
 _SIM_OWN_KEYS = {"task", "executor", "port", "report_dir"}
@@ -30,8 +30,9 @@ class RobotConfig:
     Attributes:
         kind: `sim` (the simulated robot, started in its own process) or `udp` (a robot or a
             bridge already running at `address`).
-        task: the task the robot is set up for; None: the checkpoint's (only with kind = sim,
-            whose task the executor chooses). A checkpoint of another task is refused.
+        task: the task the robot is set up for; None: the checkpoint's for the executor with
+            kind = sim (whose task it chooses), the trained task for training. A checkpoint of
+            another task is refused.
         address: `udp`: the robot's HOST:PORT, the only sender whose states are accepted.
         bind: the executor's HOST:PORT (port 0: any free one); loopback by default.
         gravity: `robot` (it compensates gravity itself) or `executor` (the command adds it).
@@ -53,9 +54,6 @@ class RobotConfig:
         from imogic_jax.tasks import TASK_NAMES
 
         require(self.task is None or self.task in TASK_NAMES, "robot.task", self.task, f"null or one of {TASK_NAMES}")
-        require(self.task is not None or self.kind == "sim", "robot.task", self.task,
-                "the robot's task (one of the task names) with robot=udp: the executor checks the checkpoint "
-                "against it")
         parse_address(self.bind, "robot.bind")
         if self.kind == "udp":
             parse_address(self.address, "robot.address")
@@ -125,6 +123,9 @@ class ExecutorConfig:
         """Checks every value; ValueError naming the key."""
         require(isinstance(self.checkpoint, str) and bool(self.checkpoint), "checkpoint", self.checkpoint,
                 "the path of a run directory or of its checkpoints/ (checkpoint=PATH)")
+        require(self.robot.task is not None or self.robot.kind == "sim", "robot.task", self.robot.task,
+                "the robot's task (one of the task names) with robot=udp: the executor checks the checkpoint "
+                "against it")
         require(self.K is None or (is_int(self.K) and self.K >= 0), "K", self.K, "null or an integer >= 0")
         require(self.policy in POLICY_CHOICES or (is_int(self.policy) and int(self.policy) >= 0), "policy",
                 self.policy, f"one of {POLICY_CHOICES}, or the index (>= 0) of a member of the last population")
@@ -144,6 +145,7 @@ class ExecutorConfig:
         require(self.cpu is None or (is_int(self.cpu) and self.cpu >= 0), "cpu", self.cpu, "null or a CPU index >= 0")
         require(is_number(self.progress_s) and self.progress_s >= 0, "progress_s", self.progress_s,
                 "a number of seconds >= 0")
+        self.limits.check_period(self.period)
 
     @property
     def period(self) -> float:

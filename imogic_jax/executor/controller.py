@@ -13,8 +13,11 @@ stop.
 
 Gravity: with `gravity="robot"` the robot compensates it (a torque-controlled arm's own 1 kHz
 loop, and the simulated robot's MJCF `gravcomp`); with `gravity="executor"` the command adds the
-model's gravity torque at the measured configuration, held with the rest. Either way the tank
-books only the controller's torque: gravity compensation is part of the plant (docs/executor.md).
+model's gravity torque at the measured configuration (MuJoCo's `qfrc_gravcomp`, i.e. for the
+bodies the task's MJCF marks with `gravcomp`), held with the rest, after the controller's torque
+was clipped to `limits.torque` (the limit bounds the controller, not the robot's own load). Either
+way the tank books only the controller's torque: gravity compensation is part of the plant
+(docs/executor.md).
 """
 
 from typing import NamedTuple
@@ -64,7 +67,7 @@ class Controller:
     """
 
     def __init__(self, task: Task, params: IMogicParams, *, period: float, limits: Limits, gate: bool = True,
-                 tank_capacity: float = 5e-4, gravity: str = "robot", goal=None):
+                 tank_capacity: float = passivity.DEFAULT_TANK_CAPACITY, gravity: str = "robot", goal=None):
         if gravity not in GRAVITY_MODES:
             raise ValueError(f"gravity = {gravity!r} is not allowed; allowed: one of {GRAVITY_MODES}")
         if task.model.nu != task.model.nv:

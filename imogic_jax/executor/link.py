@@ -18,18 +18,10 @@ from typing import IO, Any
 import numpy as np
 
 from imogic_jax.executor import protocol
-from imogic_jax.executor.transport import Counters, Endpoint, Received
-from imogic_jax.validation import require
+from imogic_jax.executor.transport import Counters, Endpoint, Received, parse_address
 
 READY_PREFIX = "sim_robot: ready on "
 STOP_REPEATS = 3  # a STOP goes out this many times: one lost datagram must not leave the robot running
-
-
-def parse_address(text: str, what: str) -> tuple[str, int]:
-    """(host, port) from 'HOST:PORT'; ValueError naming `what` otherwise."""
-    host, _, port = str(text).rpartition(":")
-    require(bool(host) and port.isdigit() and int(port) < 65536, what, text, "HOST:PORT, e.g. 127.0.0.1:47001")
-    return host, int(port)
 
 
 class RobotLink:
@@ -45,7 +37,6 @@ class RobotLink:
         self.endpoint = Endpoint(bind, expect=protocol.Kind.STATE, peer=robot)
         self.state: protocol.State | None = None
         self.receive_time_ns: int | None = None
-        self.states_received = 0
 
     @property
     def address(self) -> tuple[str, int]:
@@ -65,7 +56,6 @@ class RobotLink:
             return False
         assert isinstance(received.message, protocol.State)  # the endpoint passes STATE only
         self.state, self.receive_time_ns = received.message, received.receive_time_ns
-        self.states_received += 1
         return True
 
     def wait_for_state(self, timeout_s: float) -> protocol.State | None:
@@ -127,8 +117,12 @@ def simulated_robot(task: str, executor: tuple[str, int], *, options: Mapping[st
     # The child's error output goes to a file (a pipe nobody reads could fill and block it).
     log_path = None if report_dir is None else Path(report_dir) / "sim_robot.log"
     errors = tempfile.TemporaryFile("w+") if log_path is None else log_path.open("w+")  # noqa: SIM115 (closed below)
-    process = subprocess.Popen([sys.executable, "-m", "imogic_jax.executor.sim_robot", *arguments],
-                               stdout=subprocess.PIPE, stderr=errors, text=True)
+    try:
+        process = subprocess.Popen([sys.executable, "-m", "imogic_jax.executor.sim_robot", *arguments],
+                                   stdout=subprocess.PIPE, stderr=errors, text=True)
+    except OSError:
+        errors.close()
+        raise
     try:
         address = _wait_until_ready(process, ready_timeout_s, errors)
         yield address

@@ -20,8 +20,9 @@ REPORT_FILE = "executor_report.json"
 FIGURE_FILE = "executor.png"
 
 # Bits of the `flags` column: the gate changed the wrench; torques or wrench clipped; the state
-# was stale and HOLD went out; the tick that stopped the run; the measured force says contact.
-GATE_ACTED, TORQUE_CLIPPED, WRENCH_CLIPPED, STALE, HOLD, STOPPING, CONTACT = (1 << bit for bit in range(7))
+# was stale and HOLD went out; the tick that stopped the run; the measured force says contact; no
+# new state since the last tick, so the last command went out again.
+GATE_ACTED, TORQUE_CLIPPED, WRENCH_CLIPPED, STALE, HOLD, STOPPING, CONTACT, REPEATED = (1 << bit for bit in range(8))
 
 
 class TickLog:

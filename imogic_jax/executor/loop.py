@@ -1,8 +1,9 @@
 """The fixed-rate loop: newest state in, checks, the controller's torques out, one log row.
 
 Per tick, in this order: wait for the deadline (`timing.Ticker`); take the newest state; the
-watchdog (a state older than `limits.stale_periods` periods: HOLD; older than
-`limits.state_timeout_s`: stop); non-finite state (stop); the controller; the workspace and speed
+watchdog (a state older than `limits.state_timeout_s`: stop); a state of the wrong size or not
+finite (stop); a state older than `limits.stale_periods` periods (HOLD); no new state since the
+last tick (the last command again); the controller; the workspace and speed
 limits (stop); persistent clipping (stop); a depleted tank (stop); send the torques; log. Every
 stop is a `LoopEnd` with its reason; the caller sends STOP (or hands over to the next segment).
 """
@@ -51,7 +52,6 @@ class LoopEnd(NamedTuple):
 
     reason: str  # "duration", "done" (the caller's condition), or the safety stop's reason
     safe: bool  # True when a safety check or an interrupt stopped it (the session must end)
-    ticks: int  # ticks that sent a command (TORQUE or HOLD)
     last: Tick | None  # the last controller tick
     elapsed_s: float
     stop_ns: int  # time.monotonic_ns when it ended
@@ -67,6 +67,10 @@ class Segment(NamedTuple):
 
 class Loop:
     """Runs segments on one robot, sharing its log and counters.
+
+    A segment that ends by its duration or its `done` condition leaves the robot on HOLD (it
+    keeps its pose until the next segment's first command); one that ends by a safety stop
+    leaves the STOP to the caller.
 
     Args:
         link: the robot.
@@ -89,7 +93,7 @@ class Loop:
         self.progress, self.progress_s = progress, progress_s
         self.clips = safety.ClipMonitor(limits)
         self.start_ns = time.monotonic_ns()
-        self.ticks = self.stale_ticks = 0
+        self.ticks = self.stale_ticks = self.repeated_ticks = 0
         self.overruns = self.skipped = 0
         self.ticks_in_contact = 0
         self.lateness_us: list[float] = []
@@ -99,18 +103,24 @@ class Loop:
     def run(self, segment: Segment, *, ticks: list[Tick] | None = None) -> LoopEnd:
         """Runs one segment; appends its controller ticks to `ticks` when given."""
         limits, link, controller = self.limits, self.link, segment.controller
+        model = controller.task.model
         stale_ns = round(limits.stale_periods * self.period * 1e9)
         timeout_ns = round(limits.state_timeout_s * 1e9)
         ticker = Ticker(self.period, self._aligned_start())
         begin_ns = time.monotonic_ns()
-        count, last, holding = 0, None, False
+        last: Tick | None = None
+        last_sequence = None  # the state the last controller tick answered
+        holding = False
         next_progress = self.progress_s
+        hold = np.zeros(model.nv)
 
         def end(reason: str, safe: bool) -> LoopEnd:
             self.overruns += ticker.overruns
             self.skipped += ticker.skipped
+            if not safe:
+                link.send(protocol.Mode.HOLD, hold)
             stop_ns = time.monotonic_ns()
-            return LoopEnd(reason, safe, count, last, (stop_ns - begin_ns) / 1e9, stop_ns)
+            return LoopEnd(reason, safe, last, (stop_ns - begin_ns) / 1e9, stop_ns)
 
         while True:
             lateness_ns = ticker.wait()
@@ -127,34 +137,45 @@ class Loop:
                 return end(f"state timeout: {age} (limits.state_timeout_s = {limits.state_timeout_s:g} s)", True)
             state = link.state
             assert state is not None  # a state arrived: its age is known
+            reason = safety.wrong_size(state.qpos, state.qvel, model.nq, model.nv)
+            if reason is not None:  # not logged: the log's columns have the task's sizes
+                return end(reason, True)
+            reason = safety.non_finite(state.qpos, state.qvel)
+            if reason is not None:
+                self._record(now_ns, lateness_ns, float("nan"), age_ns, state, None, controller, hold,
+                             tick_log.STOPPING)
+                return end(reason, True)
             if age_ns > stale_ns:
-                link.send(protocol.Mode.HOLD, np.zeros(state.qvel.size))
+                link.send(protocol.Mode.HOLD, hold)
                 if not holding:
                     controller.resume()
                 holding = True
                 self.stale_ticks += 1
-                count += 1
-                self._record(now_ns, lateness_ns, float("nan"), age_ns, state, None, controller,
+                self._record(now_ns, lateness_ns, float("nan"), age_ns, state, None, controller, hold,
                              tick_log.STALE | tick_log.HOLD)
                 continue
             holding = False
-            reason = safety.non_finite(state.qpos, state.qvel)
-            if reason is not None:
-                return end(reason, True)
+            if last is not None and state.header.sequence == last_sequence:
+                # No new state this period: the robot holds the last torques; sending them again
+                # keeps its watchdog fed, and the tank books the two periods at the next state.
+                link.send(protocol.Mode.TORQUE, last.command)
+                self.repeated_ticks += 1
+                self._record(now_ns, lateness_ns, float("nan"), age_ns, state, None, controller, last.command,
+                             tick_log.REPEATED)
+                continue
             started = time.perf_counter_ns()
             tick = controller.tick(state.qpos, state.qvel)
             compute_ns = time.perf_counter_ns() - started
-            last = tick
+            last, last_sequence = tick, state.header.sequence
             reason = (safety.outside_workspace(tick.s, *self.workspace) or safety.too_fast(tick.sd, limits)
                       or self.clips.update(tick.wrench_clipped or tick.torque_clipped)
                       or safety.tank_depleted(tick.tank_level, controller.initial_lyapunov or 0.0, limits))
             if reason is not None:
-                self._record(now_ns, lateness_ns, compute_ns / 1e3, age_ns, state, tick, controller,
+                self._record(now_ns, lateness_ns, compute_ns / 1e3, age_ns, state, tick, controller, hold,
                              tick_log.STOPPING)
                 return end(reason, True)
             link.send(protocol.Mode.TORQUE, tick.command)
-            count += 1
-            self._record(now_ns, lateness_ns, compute_ns / 1e3, age_ns, state, tick, controller, 0)
+            self._record(now_ns, lateness_ns, compute_ns / 1e3, age_ns, state, tick, controller, tick.command, 0)
             if ticks is not None:
                 ticks.append(tick)
             if segment.done is not None and segment.done(tick):
@@ -185,7 +206,8 @@ class Loop:
         return state.wrench is not None and float(np.linalg.norm(state.wrench[:3])) > self.limits.contact_force
 
     def _record(self, now_ns: int, lateness_ns: int, compute_us: float, age_ns: int, state: protocol.State,
-                tick: Tick | None, controller: Controller, flags: int) -> None:
+                tick: Tick | None, controller: Controller, sent: np.ndarray, flags: int) -> None:
+        """One log row; `sent` the torques that went out (zeros for HOLD and for the STOP a stop sends)."""
         self.ticks += 1
         self.lateness_us.append(lateness_ns / 1e3)
         self.compute_us.append(compute_us)
@@ -206,5 +228,5 @@ class Loop:
             bound=controller.tank_bound if controller.tank_bound is not None else nan, flags=flags,
             s=tick.s if tick is not None else (), sd=tick.sd if tick is not None else (),
             u=tick.wrench if tick is not None else (), qpos=state.qpos, qvel=state.qvel,
-            torque=tick.command if tick is not None else (),
+            torque=sent,
             wrench=state.wrench if state.wrench is not None else ())

@@ -20,7 +20,6 @@ executor's safety checks stop on them; a command's torques must be finite.
 """
 
 import enum
-import math
 import struct
 from typing import NamedTuple
 
@@ -180,7 +179,3 @@ class SequenceTracker:
         self.newest = sequence
         return True
 
-
-def latency_ms(send_time_ns: int, receive_time_ns: int) -> float:
-    """One-way delay from the sender's stamp, when both ends share a clock (the same host)."""
-    return (receive_time_ns - send_time_ns) / 1e6 if send_time_ns else math.nan

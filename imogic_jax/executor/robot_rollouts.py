@@ -23,15 +23,17 @@ from typing import Any
 import jax
 import numpy as np
 
-from imogic_jax.deployment import certify, hold_record
+from imogic_jax.deployment import certify, task_hold_record
 from imogic_jax.executor import log as tick_log
-from imogic_jax.executor.arming import workspace_box
+from imogic_jax.executor.arming import check_arming, check_state, workspace_box
 from imogic_jax.executor.config import RobotConfig
 from imogic_jax.executor.controller import Controller, Tick
 from imogic_jax.executor.loop import Loop, Segment, StopRequest
 from imogic_jax.executor.safety import Limits
 from imogic_jax.executor.session import connected
+from imogic_jax.executor.timing import realtime
 from imogic_jax.impedance_design import critical_damping, reaching_stiffness
+from imogic_jax.initialization import HOLD_MARGIN
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.step import Layer, StepRecord
 from imogic_jax.rollout.summary import Rollouts, summarize_records
@@ -44,6 +46,7 @@ REST_TICKS = 20  # at rest: within tolerance and slower than REST_SPEED for this
 REST_SPEED = 0.01  # m/s (rad/s)
 WAYPOINT_TOLERANCE = 0.01  # m (rad): an intermediate waypoint is passed within this distance
 START_TOLERANCE = 0.003  # m (rad): the start is reached within this distance
+ROLLOUT_ATTEMPTS = 3  # a rollout off the control grid runs again, at most this many times in all
 
 
 class RobotStopError(RuntimeError):
@@ -74,9 +77,7 @@ def return_policy(task: Task, period: float) -> IMogicParams:
     dim = task.dim
     params = IMogicParams(stiffness, critical_damping(inertia, stiffness), np.zeros((0, dim, dim)),
                           np.zeros((0, dim, dim)), np.zeros((0, dim)), np.zeros((0,)))
-    record = hold_record(control_dt=task.timing.control_dt, num_substeps=task.timing.num_substeps,
-                         inertia_samples=task.inertia_samples(), goal_inertia=task.goal_inertia(),
-                         plant_damping=task.plant_damping(), margin=2.0)
+    record = task_hold_record(task, margin=HOLD_MARGIN)
     result = certify(params, record, control_dt=period)
     if not result["certified"]:
         raise ValueError(f"the return move of {task.name} fails the hold certificate at {period * 1e3:g} ms "
@@ -108,6 +109,7 @@ class RobotRollouts:
         self.limits = limits.for_task(task.safety_limits)
         self.robot = robot
         self.period = task.timing.control_dt
+        self.limits.check_period(self.period)
         self.journal = Path(run_dir) / JOURNAL_DIR
         self.journal.mkdir(parents=True, exist_ok=True)
         self.return_params = return_policy(task, self.period)
@@ -166,11 +168,20 @@ class RobotRollouts:
                           tank_capacity=self.layer.tank_capacity, gravity=self.robot.gravity, goal=goal)
 
     def return_to_start(self, loop: Loop) -> None:
-        """Spring-damper moves through the task's return waypoints to the start, then rest there."""
+        """Spring-damper moves through the task's return waypoints to the start, then rest there.
+
+        Raises:
+            ArmingError: the robot's state, or the first command of the move, breaks a limit.
+            RobotStopError: a safety stop, an interrupt, or a waypoint not reached in time.
+        """
+        self.link.poll()
         state = self.link.state
         assert state is not None  # connected() waited for the first state
+        check_state(state.qpos, state.qvel, self.task)
         current = np.asarray(self.task.observation_at(state.qpos, state.qvel).s, np.float64)
         waypoints = [*self.task.return_waypoints(current), self.start]
+        check_arming(self._controller(self.return_params, waypoints[0]), state.qpos, state.qvel, self.limits,
+                     self.workspace)
         for number, waypoint in enumerate(waypoints):
             final = number == len(waypoints) - 1
             rest = [0]
@@ -185,20 +196,40 @@ class RobotRollouts:
             self._run(loop, Segment(self._controller(self.return_params, waypoint), WAYPOINT_TIMEOUT_S, reached))
 
     def _execute(self, params: IMogicParams, log_path: Path) -> dict[str, np.ndarray]:
-        """One rollout: return to the start, then T control steps; the per-tick record (T + 1, ...)."""
+        """One rollout: return to the start, then T control steps; the per-tick record (T + 1, ...).
+
+        A rollout whose ticks left the control grid (a stale state and HOLD, a tick without a
+        new state, a missed deadline) does not hold the T steps training sums the return over;
+        it runs again, up to `ROLLOUT_ATTEMPTS` times.
+
+        Raises:
+            RobotStopError: a safety stop, an interrupt, or no rollout on the grid in
+                `ROLLOUT_ATTEMPTS` attempts.
+        """
         horizon = self.task.timing.horizon
         stop_request = StopRequest()
-        with stop_request.installed():
-            self.return_to_start(self._loop(None, stop_request))
+        for attempt in range(1, ROLLOUT_ATTEMPTS + 1):
             ticks: list[Tick] = []
-            rollout_log = tick_log.TickLog(log_path, dim=self.task.dim, num_joints=self.task.model.nv)
-            try:
-                self._run(self._loop(rollout_log, stop_request),
-                          Segment(self._controller(params), (horizon + 5) * self.period,
-                                  lambda _tick: len(ticks) >= horizon + 1), ticks)
-            finally:
-                rollout_log.close()
-        return self._record(ticks[: horizon + 1])
+
+            def enough(_tick: Tick, ticks: list[Tick] = ticks) -> bool:
+                return len(ticks) >= horizon + 1
+
+            with stop_request.installed(), realtime():
+                self.return_to_start(self._loop(None, stop_request))
+                rollout_log = tick_log.TickLog(log_path, dim=self.task.dim, num_joints=self.task.model.nv)
+                loop = self._loop(rollout_log, stop_request)
+                try:
+                    self._run(loop, Segment(self._controller(params), (horizon + 5) * self.period, enough), ticks)
+                finally:
+                    rollout_log.close()
+            off_grid = loop.stale_ticks + loop.repeated_ticks + loop.skipped
+            if off_grid == 0:
+                return self._record(ticks[: horizon + 1])
+            self.log(f"robot rollout off the control grid ({loop.stale_ticks} stale, {loop.repeated_ticks} without a "
+                     f"new state, {loop.skipped} missed deadlines): attempt {attempt} of {ROLLOUT_ATTEMPTS}")
+        self.link.stop(self.task.model.nv)
+        raise RobotStopError(f"robot stopped: no rollout on the control grid in {ROLLOUT_ATTEMPTS} attempts (check "
+                             f"the link and the load of this machine); the finished rollouts are in {self.journal}")
 
     def _record(self, ticks: list[Tick]) -> dict[str, np.ndarray]:
         """The per-tick record of a rollout, as the simulation engines' `StepRecord` (NumPy)."""

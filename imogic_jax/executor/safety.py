@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from imogic_jax.validation import is_int, is_number, require
+from imogic_jax.validation import is_int, is_number, reject_unknown, require
 
 TASK_LIMITS = ("speed", "angular_speed", "torque", "wrench")  # defaults that depend on the task
 
@@ -30,8 +30,10 @@ class Limits:
         (These four: None takes the task's `safety_limits`, sized for the simulated tasks; a real
         robot's are its own, and belong in its configuration.)
         clip_ticks: clipping for more consecutive ticks than this: stop.
-        tank_deficit: a tank below -tank_deficit V_0 (the layer's bound broken by more than
-            this): stop.
+        tank_deficit: a tank below -max(tank_deficit V_0, tank_floor) (the layer's bound broken
+            by more than this): stop.
+        tank_floor: J, the least deficit that stops, so that a start at rest near the goal
+            (V_0 close to 0) is not stopped by rounding.
         workspace_margin: m (and rad), added on every side of the task's workspace box; the
             controlled point leaving the grown box: stop.
         contact_force: N; a measured force above it counts as contact (the report's energy
@@ -46,6 +48,7 @@ class Limits:
     wrench: float | None = None
     clip_ticks: int = 10
     tank_deficit: float = 0.1
+    tank_floor: float = 1e-3
     workspace_margin: float = 0.05
     contact_force: float = 1.0
 
@@ -74,12 +77,17 @@ class Limits:
             raise ValueError(f"limits.{name} is not set; Limits.for_task(task.safety_limits) sets the task's")
         return float(value)
 
+    def check_period(self, period: float) -> None:
+        """Checks the watchdog's times against the control period; ValueError naming the key."""
+        require(self.state_timeout_s > self.stale_periods * period, "limits.state_timeout_s", self.state_timeout_s,
+                f"more than limits.stale_periods x the control period = {self.stale_periods * period:g} s (a stale "
+                "state must command HOLD before the timeout stops)")
+
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "Limits":
+    def from_dict(cls, values: Mapping[str, Any]) -> "Limits":
         """From a config mapping; unknown keys are errors."""
-        known = {field.name for field in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        require(not unknown, "limits", unknown, f"keys among {sorted(known)}")
+        reject_unknown((f"limits.{key}" for key in values),
+                       (f"limits.{field.name}" for field in dataclasses.fields(cls)), "config key")
         return cls(**values)
 
 
@@ -106,11 +114,18 @@ def too_fast(sd: np.ndarray, limits: Limits) -> str | None:
 
 
 def tank_depleted(level: float, initial_lyapunov: float, limits: Limits) -> str | None:
-    """The reason to stop if the tank fell below -limits.tank_deficit V_0."""
-    floor = -limits.tank_deficit * abs(initial_lyapunov)
+    """The reason to stop if the tank fell below -max(limits.tank_deficit V_0, limits.tank_floor)."""
+    floor = -max(limits.tank_deficit * abs(initial_lyapunov), limits.tank_floor)
     if level < floor:
-        return (f"tank: level {level:.4g} J below -limits.tank_deficit V_0 = {floor:.4g} J (the environment "
-                "put in more energy than the passivity layer's bound allows)")
+        return (f"tank: level {level:.4g} J below -max(limits.tank_deficit V_0, limits.tank_floor) = {floor:.4g} J "
+                "(the environment put in more energy than the passivity layer's bound allows)")
+    return None
+
+
+def wrong_size(qpos: np.ndarray, qvel: np.ndarray, nq: int, nv: int) -> str | None:
+    """The reason to stop if a state does not have the task's nq positions and nv velocities."""
+    if qpos.size != nq or qvel.size != nv:
+        return f"state size: {qpos.size} positions and {qvel.size} velocities, the task has {nq} and {nv}"
     return None
 
 

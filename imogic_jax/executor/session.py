@@ -1,9 +1,9 @@
 """One deployment: arm, run the policy at the fixed rate, stop, and leave a complete record.
 
 `deploy(config, out_dir)` is what `python -m imogic_jax.executor` runs. Whatever ends the run
-(its duration, success with `stop_on_success`, a safety stop, Ctrl-C or SIGTERM), the robot gets
-STOP, the per-tick log is flushed and closed, and `executor_report.json` and the figure are
-written, naming the reason.
+(its duration, success with `stop_on_success`, a safety stop, Ctrl-C or SIGTERM, an error in the
+loop), the robot gets STOP, the per-tick log is flushed and closed, and `executor_report.json`
+and the figure are written, naming the reason.
 """
 
 import json
@@ -19,17 +19,22 @@ from imogic_jax.executor import log as tick_log
 from imogic_jax.executor.arming import (
     ArmingError,
     Deployment,
-    check_first_command,
+    check_arming,
+    check_state,
     load_deployment,
-    preview_first_tick,
     workspace_box,
 )
 from imogic_jax.executor.config import ExecutorConfig, RobotConfig
 from imogic_jax.executor.controller import Controller
-from imogic_jax.executor.link import RobotLink, parse_address, simulated_robot
+from imogic_jax.executor.link import RobotLink, simulated_robot
 from imogic_jax.executor.loop import Loop, LoopEnd, Segment, StopRequest
 from imogic_jax.executor.timing import realtime
+from imogic_jax.executor.transport import parse_address
 from imogic_jax.tasks import Task
+
+
+class ExecutorError(RuntimeError):
+    """The loop failed with an error (not a safety stop); the robot got STOP, the record is written."""
 
 
 @contextmanager
@@ -39,7 +44,9 @@ def connected(robot: RobotConfig, task: Task, report_dir: Path | None) -> Iterat
     Waits for the first state.
 
     Raises:
-        ArmingError: no state within `robot.first_state_timeout_s`, or one of the wrong size.
+        ArmingError: no state within `robot.first_state_timeout_s`, or one of the wrong size or
+            not finite.
+        RuntimeError: the simulated robot did not start.
     """
     link = RobotLink(parse_address(robot.bind, "robot.bind"))
     try:
@@ -52,11 +59,11 @@ def connected(robot: RobotConfig, task: Task, report_dir: Path | None) -> Iterat
             if state is None:
                 raise ArmingError(f"no state from the robot at {address[0]}:{address[1]} within "
                                   f"{robot.first_state_timeout_s:g} s (robot.first_state_timeout_s): refusing to arm")
-            model = task.model
-            if state.qpos.size != model.nq or state.qvel.size != model.nv:
-                link.stop(model.nv)
-                raise ArmingError(f"the robot sends {state.qpos.size} positions and {state.qvel.size} velocities; task "
-                                  f"{task.name} has {model.nq} and {model.nv}: refusing to arm")
+            try:
+                check_state(state.qpos, state.qvel, task)
+            except ArmingError:
+                link.stop(task.model.nv)
+                raise
             yield link
     finally:
         link.close()
@@ -74,7 +81,8 @@ def deploy(config: ExecutorConfig, out_dir: Path, *, log: Callable[[str], None] 
 
     Raises:
         CheckpointError: the checkpoint is refused (nothing was sent to the robot).
-        ArmingError: the robot's state or the first command forbids arming.
+        ArmingError: the robot's state or the first command forbids arming (it got STOP).
+        ExecutorError: the loop failed; the robot got STOP and the report names the error.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -87,12 +95,13 @@ def deploy(config: ExecutorConfig, out_dir: Path, *, log: Callable[[str], None] 
     controller = make_controller(config, deployment)
     limits = deployment.limits
     workspace = workspace_box(task, limits)
-    stop_request = StopRequest()
-    with stop_request.installed(), connected(config.robot, task, out_dir) as link:
+    stop_request = StopRequest()  # Ctrl-C before arming raises KeyboardInterrupt; once armed it stops the loop
+    failure: Exception | None = None
+    with connected(config.robot, task, out_dir) as link:
         state = link.state
         assert state is not None  # connected() waited for it
         try:
-            check_first_command(preview_first_tick(controller, state.qpos, state.qvel), limits, workspace)
+            check_arming(controller, state.qpos, state.qvel, limits, workspace)
         except ArmingError:
             link.stop(task.model.nv)
             raise
@@ -103,9 +112,16 @@ def deploy(config: ExecutorConfig, out_dir: Path, *, log: Callable[[str], None] 
         if config.stop_on_success:
             def done(tick):
                 return bool(task.success(tick.observation))
+        notes: list[str] = []
+        begin_ns = time.monotonic_ns()
         try:
-            with realtime(priority=config.realtime_priority, cpu=config.cpu) as notes:
+            with stop_request.installed(), realtime(priority=config.realtime_priority, cpu=config.cpu) as notes:
                 end = loop.run(Segment(controller, config.duration_s, done))
+        except Exception as error:  # noqa: BLE001 (the robot gets STOP and the report names it; raised below)
+            failure = error
+            stop_ns = time.monotonic_ns()
+            end = LoopEnd(f"executor error: {type(error).__name__}: {error}", True, None, (stop_ns - begin_ns) / 1e9,
+                          stop_ns)
         finally:
             link.stop(task.model.nv)
             ticks_log.close()
@@ -116,6 +132,9 @@ def deploy(config: ExecutorConfig, out_dir: Path, *, log: Callable[[str], None] 
     tick_log.draw(tick_log.read_log(out_dir / tick_log.LOG_FILE), task.dim, out_dir / tick_log.FIGURE_FILE,
                   title=f"{task.name}: {report['ticks']} ticks at {config.rate_hz:g} Hz, stopped by {end.reason}")
     log(summary_line(report))
+    if failure is not None:
+        raise ExecutorError(f"the loop failed after {report['ticks']} ticks ({end.reason}); the robot got STOP; "
+                            f"the record is in {out_dir}") from failure
     return report
 
 
@@ -169,6 +188,7 @@ def build_report(config: ExecutorConfig, deployment: Deployment, loop: Loop, end
         "packets_malformed": counters.malformed,
         "packets_foreign": counters.foreign,
         "stale_ticks": loop.stale_ticks,
+        "repeated_ticks": loop.repeated_ticks,
         "clipped_ticks": loop.clips.total,
         "stopped_by": end.reason,
         "safety_stop": end.safe,

@@ -36,8 +36,8 @@ import numpy as np
 
 from imogic_jax.executor import protocol
 from imogic_jax.executor.timing import Ticker, realtime
-from imogic_jax.executor.transport import Endpoint
-from imogic_jax.validation import is_number, require
+from imogic_jax.executor.transport import Endpoint, parse_address
+from imogic_jax.validation import is_int, is_number, require
 
 HOLD_STIFFNESS, HOLD_DAMPING = 400.0, 40.0  # per joint, N m/rad and N m s/rad (N/m, N s/m for slides)
 
@@ -70,17 +70,21 @@ class SimConfig:
     push_ms: float = 0.0
 
     def __post_init__(self):
-        """Checks the fault settings; ValueError naming the key."""
+        """Checks every setting's type and the fault settings; ValueError naming the key."""
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if field.type in (bool, "bool"):
+                require(isinstance(value, bool), field.name, value, "true or false")
+            elif field.type in (int, "int"):
+                require(is_int(value), field.name, value, "an integer")
+            elif field.type in (float, "float"):
+                require(isinstance(value, int | float) and is_number(value), field.name, value, "a finite number")
+            else:
+                require(isinstance(value, str), field.name, value, "a string")
         require(0.0 <= self.drop < 1.0, "drop", self.drop, "a probability in [0, 1)")
         for name in ("latency_ms", "jitter_ms", "stall_ms", "push_ms", "idle_timeout_s", "command_timeout_s"):
             value = getattr(self, name)
             require(is_number(value) and value >= 0, name, value, "a finite number >= 0")
-
-
-def _address(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    require(bool(host) and port.isdigit(), "address", text, "HOST:PORT, e.g. 127.0.0.1:47001")
-    return host, int(port)
 
 
 def parse(argv: list[str]) -> SimConfig:
@@ -156,7 +160,8 @@ def run(config: SimConfig) -> dict:
     data.qpos[:] = (task.initial_qpos() if config.start == "nominal"
                     else np.array([float(value) for value in config.start.split(",")]))
     mujoco.mj_forward(model, data)
-    endpoint = Endpoint(("127.0.0.1", config.port), expect=protocol.Kind.COMMAND, peer=_address(config.executor))
+    endpoint = Endpoint(("127.0.0.1", config.port), expect=protocol.Kind.COMMAND,
+                        peer=parse_address(config.executor, "executor"))
     print(f"sim_robot: ready on {endpoint.address[0]}:{endpoint.address[1]}", flush=True)
     outbox, rng = _Outbox(endpoint), random.Random(config.seed)
     step = model.opt.timestep

@@ -2,7 +2,8 @@
 
 `Ticker.wait()` sleeps to just before the next deadline (start + k T), then spins to it, so that
 no error accumulates: a late tick does not delay the next one. A tick later than a whole period
-is an overrun; its missed deadlines are skipped and counted.
+is an overrun; its missed deadlines are skipped and counted, and the lateness it reports is the
+true one, from the deadline it missed first.
 """
 
 import gc
@@ -33,7 +34,11 @@ class Ticker:
         return self.start_ns + self.index * self.period_ns
 
     def wait(self) -> int:
-        """Waits for the next deadline; returns the lateness (ns) of this tick's start."""
+        """Waits for the next deadline; returns the lateness (ns) of this tick's start.
+
+        After an overrun, the next deadline is the first one still ahead; the lateness returned
+        is from the deadline the tick was due at.
+        """
         self.index += 1
         if self.start_ns is None:
             self.start_ns = time.monotonic_ns()
@@ -50,7 +55,6 @@ class Ticker:
             self.overruns += 1
             self.skipped += missed
             self.index += missed
-            lateness -= missed * self.period_ns
         return lateness
 
 
@@ -62,10 +66,13 @@ def realtime(*, priority: int | None = None, cpu: int | None = None) -> Iterator
     either, a warning is logged and listed in the yielded notes.
     """
     notes: list[str] = []
+    previous_affinity = None
     if cpu is not None:
         try:
+            previous_affinity = os.sched_getaffinity(0)
             os.sched_setaffinity(0, {cpu})
         except (AttributeError, OSError) as error:
+            previous_affinity = None
             notes.append(f"could not pin to CPU {cpu}: {error}")
     previous_policy = None
     if priority is not None:
@@ -78,14 +85,19 @@ def realtime(*, priority: int | None = None, cpu: int | None = None) -> Iterator
                          "default scheduler (give the process CAP_SYS_NICE or run it with rtprio limits)")
     for note in notes:
         logger.warning(note)
+    collecting = gc.isenabled()
     gc.collect()
     gc.freeze()
     gc.disable()
     try:
         yield notes
     finally:
-        gc.enable()
         gc.unfreeze()
+        if collecting:
+            gc.enable()
         if previous_policy is not None:
             with suppress(OSError):
                 os.sched_setscheduler(0, previous_policy[0], previous_policy[1])
+        if previous_affinity is not None:
+            with suppress(OSError):
+                os.sched_setaffinity(0, previous_affinity)

@@ -13,10 +13,19 @@ import time
 from typing import NamedTuple
 
 from imogic_jax.executor import protocol
+from imogic_jax.validation import require
+
+
+def parse_address(text: str, what: str) -> tuple[str, int]:
+    """(host, port) from 'HOST:PORT'; ValueError naming `what` otherwise."""
+    host, _, port = str(text).rpartition(":")
+    require(bool(host) and port.isdigit() and int(port) < 65536, what, text, "HOST:PORT, e.g. 127.0.0.1:47001")
+    return host, int(port)
 
 # Linux's receive timestamps (socket(7)); Python's socket module does not name the option.
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 _TIMESPEC = struct.Struct("@qq")  # struct timespec: seconds, nanoseconds (64-bit Linux)
+MAX_RECEIVE_ERRORS = 8  # socket errors one drain skips before it gives up until the next
 _STAMP_SPACE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 
 
@@ -54,8 +63,11 @@ class Endpoint:
             self.connect(peer)
         self.expect = expect
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._socket.bind(local)
+        try:  # no SO_REUSEADDR: a second executor on the same port must fail here, not share the states
+            self._socket.bind(local)
+        except OSError:
+            self._socket.close()
+            raise
         self._socket.setblocking(False)
         self._kernel_stamps = SO_TIMESTAMPNS is not None and _STAMP_SPACE > 0
         if SO_TIMESTAMPNS is not None and self._kernel_stamps:
@@ -91,12 +103,16 @@ class Endpoint:
     def drain(self) -> Received | None:
         """Reads every waiting datagram; returns the newest valid message from the peer, if any."""
         newest = None
+        errors = 0
         while True:
             try:
                 data, now, sender = self._receive()
             except (BlockingIOError, InterruptedError):
                 return newest
-            except OSError:  # e.g. ICMP port unreachable reported on a later call
+            except OSError:  # e.g. ICMP port unreachable, reported once on a later call
+                errors += 1
+                if errors > MAX_RECEIVE_ERRORS:  # a persistent error (a closed socket): nothing more to read
+                    return newest
                 continue
             if (sender[0], sender[1]) != self.peer:
                 self._foreign += 1

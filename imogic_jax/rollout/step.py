@@ -31,7 +31,7 @@ from imogic_jax.policy import IMogicParams
 from imogic_jax.tasks.base import Observation, Readings, Task
 
 PASSIVITY_MODES = ("tank", "off")
-DEFAULT_TANK_CAPACITY = 5e-4  # Z_0 = Z_max as a fraction of V_0
+DEFAULT_TANK_CAPACITY = passivity.DEFAULT_TANK_CAPACITY
 
 
 @dataclasses.dataclass(frozen=True)

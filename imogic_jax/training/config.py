@@ -90,7 +90,8 @@ class TrainConfig:
     resume: bool | str = False
     # The paper's stopping condition (sec. V-C): stop after an iteration with at least this many
     # successful rollouts (in every seed) once the mean return has plateaued: over the last
-    # `stop_plateau_iterations` iterations it varied by at most `stop_plateau_tolerance` of its size.
+    # `stop_plateau_iterations` + 1 iterations (its last `stop_plateau_iterations` changes) it varied
+    # by at most `stop_plateau_tolerance` of its size.
     stop_successes: int | None = None
     stop_plateau_iterations: int = 3
     stop_plateau_tolerance: float = 0.05
@@ -132,6 +133,11 @@ class TrainConfig:
         _require(self.backend in TRAIN_BACKENDS, "backend", self.backend, f"one of {TRAIN_BACKENDS}")
         _require((self.robot is not None and self.limits is not None) == (self.backend == "robot"), "robot",
                  self.robot, "a robot and limits with backend=robot, none otherwise")
+        if self.backend == "robot":  # every rollout on a robot is certified for the hold and behind the layer
+            _require(self.stability == "hold", "stability", self.stability,
+                     "hold with backend=robot (a robot runs every sampled policy held for a control period)")
+            _require(self.passivity == "tank", "passivity", self.passivity,
+                     "tank with backend=robot (the passivity layer bounds the energy in contact)")
         _require(self.stop_successes is None or (is_int(self.stop_successes)
                                                  and 1 <= self.stop_successes <= self.num_samples),
                  "stop_successes", self.stop_successes, f"null or an integer in [1, num_samples = {self.num_samples}]")
@@ -173,7 +179,11 @@ class TrainConfig:
             backend = backend["name"]
         robot, limits = values.pop("robot", None), values.pop("limits", None)
         if backend == "robot":
-            values["robot"] = RobotConfig.from_dict(robot or {})
+            robot = {**(robot or {})}
+            robot["task"] = robot.get("task") or task["name"]
+            require(robot["task"] == task["name"], "config key 'robot.task'", robot["task"],
+                    f"null or the task trained ({task['name']!r})")
+            values["robot"] = RobotConfig.from_dict(robot)
             values["limits"] = Limits.from_dict(dict(limits or {}))
         _reject_unknown(values, {f.name for f in dataclasses.fields(cls)} - {"task", "task_options", "algo",
                                                                               "backend"}, "")

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from imogic_jax import hold, policy, search
-from imogic_jax.deployment import CheckpointError, certify, hold_record, params_to_json
+from imogic_jax.deployment import CheckpointError, certify, params_to_json, task_hold_record
 from imogic_jax.initialization import hold_spec, initial_search_state
 from imogic_jax.rollout import Layer, Rollouts, make_rollout, stability_report
 from imogic_jax.tasks import Task, make_task
@@ -176,24 +176,30 @@ class Trainer:
         self.search_params = search_params(config, self.hold_spec)
         self.num_seeds = config.num_seeds
         self.layer = Layer.from_mode(config.passivity, config.tank_capacity)
-        self.engine: Callable[..., Rollouts]
-        if config.backend == "robot":
-            from imogic_jax.executor.robot_rollouts import RobotRollouts
-
-            assert config.robot is not None and config.limits is not None  # TrainConfig checks
-            self.engine = RobotRollouts(self.task, robot=config.robot, limits=config.limits, layer=self.layer,
-                                        run_dir=self.run_dir, log=log)
-        else:
-            self.engine = make_rollout(self.task, backend=config.backend,
-                                       num_rollouts=self.num_seeds * config.num_samples, layer=self.layer)
         self.initial_qpos = np.tile(self.task.initial_qpos(), (self.num_seeds * config.num_samples, 1))
         self._ask = jax.jit(jax.vmap(search.ask, in_axes=(0, 0, None)))
         self._tell = jax.jit(jax.vmap(search.tell, in_axes=(0, 0, 0, None)))
         self._stable = jax.jit(jax.vmap(policy.is_stable))
         spec = self.hold_spec
         self._certified = None if spec is None else jax.jit(jax.vmap(lambda p: hold.certificate(p, spec).certified))
-        self.checkpointer = Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
         self._hold_record: dict[str, Any] | None = None
+        self.checkpointer = Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
+        try:  # last: on a robot it starts the session, which close() ends
+            self.engine = self._make_engine()
+        except BaseException:
+            self.checkpointer.close()
+            raise
+
+    def _make_engine(self) -> Callable[..., Rollouts]:
+        config = self.config
+        if config.backend == "robot":
+            from imogic_jax.executor.robot_rollouts import RobotRollouts
+
+            assert config.robot is not None and config.limits is not None  # TrainConfig checks
+            return RobotRollouts(self.task, robot=config.robot, limits=config.limits, layer=self.layer,
+                                 run_dir=self.run_dir, log=self.log)
+        return make_rollout(self.task, backend=config.backend, num_rollouts=self.num_seeds * config.num_samples,
+                            layer=self.layer)
 
     def close(self) -> None:
         """Closes the checkpointer and, on a robot, ends the session (STOP)."""
@@ -245,11 +251,7 @@ class Trainer:
         if self.hold_spec is None:
             return {}
         if self._hold_record is None:
-            task = self.task
-            self._hold_record = hold_record(
-                control_dt=task.timing.control_dt, num_substeps=task.timing.num_substeps,
-                inertia_samples=task.inertia_samples(), goal_inertia=task.goal_inertia(),
-                plant_damping=task.plant_damping(), margin=self.config.hold_margin)
+            self._hold_record = task_hold_record(self.task, margin=self.config.hold_margin)
         return {"hold": self._hold_record, "certificate": certify(deploy, self._hold_record)}
 
     def restore(self) -> tuple[search.SearchState, int]:

@@ -87,3 +87,14 @@ def test_the_return_move_is_a_certified_spring_damper_and_its_waypoints_avoid_th
     if name == "peg_in_hole":
         up = task.return_waypoints(goal)
         assert len(up) == 1 and up[0][2] == pytest.approx(start[2]) and np.allclose(up[0][:2], 0.0)
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("passivity=off", "'passivity' = 'off'.*tank with backend=robot"),
+    ("stability=continuous", "'stability' = 'continuous'.*hold with backend=robot"),
+])
+def test_learning_on_a_robot_refuses_the_uncertified_modes(override, message):
+    from imogic_jax.cli.train import compose_config
+
+    with pytest.raises(ValueError, match=message):
+        compose_config("backend=robot", "robot=sim", override)

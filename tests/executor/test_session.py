@@ -46,7 +46,7 @@ def run(tmp_path: Path, task: str, *overrides: str, checkpoint: Path | None = No
 
 def _stopped_on_a_tick(report: dict) -> bool:
     """A limit that stopped the run logged its tick (STOPPING) without sending it."""
-    return report["stopped_by"].startswith(("workspace", "speed", "angular", "clipping", "tank"))
+    return report["stopped_by"].startswith(("workspace", "speed", "angular", "clipping", "tank", "non-finite"))
 
 
 def periods_between(start_ns: int, end_ns: int) -> float:
@@ -56,7 +56,9 @@ def periods_between(start_ns: int, end_ns: int) -> float:
 def test_a_peg_policy_inserts_through_the_executor_with_a_complete_record(tmp_path):
     report, logged = run(tmp_path, "peg_in_hole", "duration_s=2.3")
     assert report["stopped_by"] == "duration" and not report["safety_stop"]
-    assert report["success"] and report["final_error"] < 0.01
+    summary = {key: report[key] for key in ("final_error", "stale_ticks", "overruns", "lateness_us", "compute_us",
+                                            "state_age_us", "gate_fraction", "clipped_ticks")}
+    assert report["success"] and report["final_error"] < 0.01, summary
     assert 225 <= report["ticks"] <= 230 and report["rate_hz"] == 100.0
     assert report["packets_lost"] == 0 and report["packets_malformed"] == 0 and report["stale_ticks"] == 0
     assert report["certificate"]["certified"] and report["policy"] == "deploy"
@@ -65,7 +67,12 @@ def test_a_peg_policy_inserts_through_the_executor_with_a_complete_record(tmp_pa
     for key in ("lateness_us", "compute_us", "state_age_us"):
         assert set(report[key]) == {"p50", "p99", "max"} and report[key]["max"] is not None
     assert report["sim_robot"]["stopped_by"] == "stop command"
-    np.testing.assert_allclose(np.diff(logged["time_s"]), 0.01, atol=0.003)  # a fixed rate
+    # A fixed rate on absolute deadlines: every tick's deadline (its time less its lateness) is on the
+    # 10 ms grid, and the grid points between two ticks are the counted skipped ones (a loaded CI machine
+    # may overrun; none may drift).
+    steps = np.diff(logged["time_s"] - logged["lateness_us"] / 1e6) / 0.01
+    np.testing.assert_allclose(steps, np.round(steps), atol=0.05)
+    assert np.sum(np.round(steps) - 1) == report["skipped_ticks"] and report["overruns"] <= 3
     assert np.all(np.isfinite(logged["V"])) and np.all(np.isfinite(logged["torque0"]))
 
 
@@ -175,11 +182,29 @@ def test_a_first_command_above_the_limits_refuses_to_arm_and_stops_the_robot(tmp
     assert report["stopped_by"] == "stop command" and "first_command_ns" in report["events"]
 
 
-class FakeRobot(threading.Thread):
-    """A robot that sends a fixed state at 500 Hz, and garbage, an old version and a stranger's state."""
+def _scaled_hold_record(meta):
+    """Damping 30x, and a stored plant 100x heavier that still certifies it: the robot's is not."""
+    meta["deploy_policy"]["base_damping"] = (np.asarray(meta["deploy_policy"]["base_damping"]) * 30).tolist()
+    for key in ("inertia_samples", "goal_inertia"):
+        meta["hold"][key] = (np.asarray(meta["hold"][key]) * 100).tolist()
 
-    def __init__(self, qpos, qvel):
+
+def test_a_hold_record_that_does_not_match_the_robot_s_task_model_is_refused(tmp_path):
+    checkpoint = _tampered(tmp_path, _scaled_hold_record)
+    with pytest.raises(CheckpointError, match="for the robot's task model .* does not match task block_task1"):
+        run(tmp_path, "block_task1", checkpoint=checkpoint)
+    assert not (tmp_path / "run" / "sim_robot.json").exists()
+
+
+class FakeRobot(threading.Thread):
+    """A robot that sends a fixed state every `period_s`, and garbage, an old version and a stranger's state.
+
+    From state number `resize_at` on it sends one position more (a robot that changed mid-run).
+    """
+
+    def __init__(self, qpos, qvel, *, period_s: float = 0.002, resize_at: int | None = None):
         super().__init__(daemon=True)
+        self.period_s, self.resize_at = period_s, resize_at
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind(("127.0.0.1", 0))
         self.stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -194,35 +219,65 @@ class FakeRobot(threading.Thread):
             if self.executor is not None:
                 sequence += 1
                 now = time.monotonic_ns()
-                self.socket.sendto(protocol.encode_state(sequence, now, now, self.qpos, self.qvel), self.executor)
+                qpos = self.qpos if self.resize_at is None or sequence < self.resize_at else np.append(self.qpos, 0.0)
+                self.socket.sendto(protocol.encode_state(sequence, now, now, qpos, self.qvel), self.executor)
                 if sequence % 50 == 0:
                     self.socket.sendto(b"not a message", self.executor)
                     old = bytearray(protocol.encode_state(sequence, now, now, self.qpos, self.qvel))
                     old[4:6] = (0).to_bytes(2, "little")
                     self.socket.sendto(bytes(old), self.executor)
                     self.stranger.sendto(protocol.encode_state(1, now, now, self.qpos, self.qvel), self.executor)
-            time.sleep(0.002)
+            time.sleep(self.period_s)
 
 
-def test_malformed_old_version_and_foreign_packets_are_dropped_and_counted(tmp_path):
-    from imogic_jax.tasks import make_task
-
-    task = make_task("block_task1")
+def run_fake(tmp_path: Path, robot: FakeRobot, *overrides: str) -> tuple[dict, dict]:
+    """Deploys the block fixture against `robot` over UDP."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    robot = FakeRobot(task.initial_qpos(), np.zeros(2))
     robot.executor = ("127.0.0.1", port)
     robot.start()
     try:
-        report, _ = run(tmp_path, "block_task1", "robot=udp", "robot.task=block_task1", f"robot.bind=127.0.0.1:{port}",
-                        f"robot.address=127.0.0.1:{robot.socket.getsockname()[1]}", "duration_s=0.6")
+        return run(tmp_path, "block_task1", "robot=udp", "robot.task=block_task1", f"robot.bind=127.0.0.1:{port}",
+                   f"robot.address=127.0.0.1:{robot.socket.getsockname()[1]}", *overrides)
     finally:
         robot.stopped.set()
         robot.join()
+
+
+def _block_start():
+    from imogic_jax.tasks import make_task
+
+    return make_task("block_task1").initial_qpos()
+
+
+def test_malformed_old_version_and_foreign_packets_are_dropped_and_counted(tmp_path):
+    report, _ = run_fake(tmp_path, FakeRobot(_block_start(), np.zeros(2)), "duration_s=0.6")
     assert report["stopped_by"] == "duration"
     assert report["packets_malformed"] >= 4 and report["packets_foreign"] >= 2  # both kinds per 100 ms
     assert report["sim_robot"] is None and report["robot"] == "udp"
+
+
+def test_a_tick_without_a_new_state_sends_the_last_torques_again_and_books_them_at_the_next(tmp_path):
+    report, logged = run_fake(tmp_path, FakeRobot(_block_start(), np.zeros(2), period_s=0.013), "duration_s=0.5")
+    repeated = (logged["flags"] & tick_log.REPEATED) != 0
+    assert report["stopped_by"] == "duration" and report["stale_ticks"] == 0
+    assert 0.1 * repeated.size < repeated.sum() == report["repeated_ticks"] < 0.5 * repeated.size
+    torque = np.stack([logged["torque0"], logged["torque1"]], axis=1)
+    again = np.flatnonzero(repeated[1:]) + 1
+    np.testing.assert_array_equal(torque[again], torque[again - 1])  # the same torques went out again
+    assert np.all(np.isnan(logged["V"][repeated])) and np.all(np.isfinite(logged["V"][~repeated]))
+
+
+def test_a_state_that_changes_size_mid_run_stops_with_stop_sent_and_a_report(tmp_path):
+    report, logged = run_fake(tmp_path, FakeRobot(_block_start(), np.zeros(2), resize_at=100), "duration_s=2")
+    assert report["stopped_by"].startswith("state size: 3 positions") and report["safety_stop"]
+    assert 0.15 < report["duration_s"] < 0.5 and not logged["flags"][-1] & tick_log.STOPPING  # not a loggable state
+
+
+def test_a_non_finite_first_state_refuses_to_arm(tmp_path):
+    with pytest.raises(ArmingError, match=r"non-finite state: qvel\[0\] = nan"):
+        run_fake(tmp_path, FakeRobot(_block_start(), np.array([np.nan, 0.0])), "duration_s=0.5")
 
 
 def test_sigterm_stops_with_stop_sent_and_a_complete_record(tmp_path):
@@ -249,6 +304,9 @@ def test_sigterm_stops_with_stop_sent_and_a_complete_record(tmp_path):
     ("limits.speed=0", "limits.speed = 0"),
     ("robot.sim.drop=2", "drop = 2"),
     ("policy=worst", "policy = 'worst'"),
+    ("robot.sim.seed=abc", "seed = 'abc'"),
+    ("limits.state_timeout_s=0.015", "limits.state_timeout_s = 0.015"),
+    ("+limits.stop_at=1", "unknown config key.*limits.stop_at"),
 ])
 def test_a_bad_configuration_fails_at_the_boundary_naming_the_key(argument, message):
     with pytest.raises(ValueError, match=message):
