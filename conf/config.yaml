@@ -26,6 +26,7 @@ hold_margin: 2.0        # the certificate's upper damping bound holds at this mu
 passivity: tank         # tank: the passivity layer gates the held wrench; off: the paper's controller
 tank_capacity: 5.0e-4   # the tank's start and largest level, as a fraction of V_0
 checkpoints_to_keep: 3
+checkpoint_every: 10    # iterations between checkpoints (the last one, and one at Ctrl-C, always); resume re-runs the rest
 deploy: mean            # policy stored for deployment: distribution mean, or best_elite
 num_random_starts: 5    # final policy evaluated from this many random initial states
 video: true

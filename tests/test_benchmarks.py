@@ -1,12 +1,35 @@
-"""The throughput benchmark runs and reports a positive rate (its numbers belong in BENCHMARKS.md,
-not in tests)."""
+"""The throughput benchmark's smoke test (CI): `--quick` measures every engine and baseline and
+writes its JSON, table and figure; bad arguments fail with a clear message. Its numbers belong
+in BENCHMARKS.md, not in tests."""
 
-from benchmarks.rollout_throughput import measure
-from imogic_jax.tasks import make_task
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
 
 
-def test_measure_reports_physics_steps_per_second():
-    task = make_task("block_task1")
-    result = measure(task, "native", batch=2, repeats=1)
-    assert result["physics_steps_per_second"] > 0 and result["batch"] == 2
-    assert result["seconds"] <= result["first_call_seconds"] + 1.0
+def test_the_quick_run_measures_every_engine_and_baseline_and_writes_its_outputs(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "benchmarks.throughput", "--quick", "--out", str(tmp_path)],
+                            cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr[-3000:]
+    document = json.loads((tmp_path / "throughput.json").read_text())
+    assert document["quick"] and document["cpu_count"] >= 1 and "jax" in document["versions"]
+    rows = {row["engine"]: row for row in document["rows"]}
+    assert set(rows) == {"native", "mjx", "mj_step", "batch"}
+    for row in rows.values():
+        assert row["skipped"] is None and row["physics_steps_per_second"] > 0 and row["peak_host_mb"] > 0
+    assert 0.0 <= rows["mjx"]["success_agreement"] <= 1.0  # against the native engine, same policies
+    table = (tmp_path / "throughput.md").read_text()
+    assert "| block_task2 | batch | project | none | 4 |" in table and "1.00x" in table
+    assert (tmp_path / "throughput.png").stat().st_size > 0
+
+
+def test_bad_arguments_name_what_is_allowed():
+    for arguments, message in ((["--batch", "0"], "batch sizes must be >= 1"),
+                               (["--tasks", "block_task9"], "invalid choice: 'block_task9'"),
+                               (["--engines", "warp"], "invalid choice: 'warp'")):
+        result = subprocess.run([sys.executable, "-m", "benchmarks.throughput", *arguments], cwd=REPO,
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2 and message in result.stderr, result.stderr

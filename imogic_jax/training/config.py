@@ -83,6 +83,7 @@ class TrainConfig:
     tank_capacity: float = DEFAULT_TANK_CAPACITY  # Z_0 = Z_max as a fraction of V_0
     algo: AlgoConfig = AlgoConfig()
     checkpoints_to_keep: int = 3
+    checkpoint_every: int = 10  # iterations between checkpoints; the last and an interrupted one always
     deploy: str = "mean"
     num_random_starts: int = 5
     video: bool = True
@@ -154,6 +155,8 @@ class TrainConfig:
                  self.tank_capacity, "a fraction of V_0 in [0, 1)")
         _require(is_int(self.checkpoints_to_keep) and self.checkpoints_to_keep >= 1,
                  "checkpoints_to_keep", self.checkpoints_to_keep, "an integer >= 1")
+        _require(is_int(self.checkpoint_every) and self.checkpoint_every >= 1,
+                 "checkpoint_every", self.checkpoint_every, "an integer >= 1 (iterations between checkpoints)")
         _require(self.deploy in DEPLOY_CHOICES, "deploy", self.deploy, f"one of {DEPLOY_CHOICES}")
         _require(is_int(self.num_random_starts) and self.num_random_starts >= 0, "num_random_starts",
                  self.num_random_starts, "an integer >= 0")

@@ -449,14 +449,17 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
             history.append(records)
             if iteration == 0:
                 artifacts.save_first_iteration(run_dir, population, rollouts)
-            trainer.checkpointer.save(iteration + 1, state, trainer.meta(
-                state, population, np.asarray(rollouts.total_return).reshape(trainer.num_seeds, -1)))
+            stopping = learned(config, history)
+            if (interrupt.requested or stopping or iteration + 1 == config.iterations
+                    or (iteration + 1) % config.checkpoint_every == 0):
+                trainer.checkpointer.save(iteration + 1, state, trainer.meta(
+                    state, population, np.asarray(rollouts.total_return).reshape(trainer.num_seeds, -1)))
             log(progress_line(trainer.task.name, records, config.iterations))
             if interrupt.requested:
                 log(f"interrupted after iteration {iteration + 1}: checkpoint saved; continue with "
                     f"resume={run_dir}")
                 return None
-            if learned(config, history):
+            if stopping:
                 log(f"stopping after iteration {iteration + 1}: at least {config.stop_successes} of "
                     f"{config.num_samples} rollouts succeeded and the return has plateaued (stop_successes)")
                 break
