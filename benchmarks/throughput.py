@@ -22,10 +22,13 @@ without the passivity layer, the way a user would write the loop), and batch siz
 - peak memory: the process's resident set (host) and the device's peak bytes in use where the
   device reports them.
 
-`--solver` runs MJX under other constraint-solver settings (`SOLVERS`: `project` is the task's
-MJCF; `fast` cuts Newton's iterations and line search and uses pyramidal cones). The policies are
-the first iteration's population of a training run with the task's settings (the task's initial
-search distribution, certified for the hold). Baselines above `BASELINE_MAX_BATCH` simulations
+`--solver` runs MJX under other constraint-solver settings (`SOLVERS`: `task` is what training
+uses, `Task.mjx_solver` over the MJCF's; `project` the MJCF's alone; `fast` cuts Newton's
+iterations and line search and uses pyramidal cones). The native engine always runs the MJCF's. The policies: half
+of each batch from the task's initial search distribution (the first iteration's population of a
+training run with the task's settings, certified for the hold), half cycling through the learned
+policies of a training run (`--policies`; by default the test fixtures' block Task 2 and peg
+checkpoints), so that contact and success are part of what the engines must agree on. Baselines above `BASELINE_MAX_BATCH` simulations
 and the MJX engine on a CPU above `MJX_CPU_MAX_BATCH` are reported as skipped rows (they would
 take minutes per point); so is an engine this machine cannot run.
 
@@ -54,6 +57,7 @@ import mujoco.batch
 import numpy as np
 
 from imogic_jax import policy, search
+from imogic_jax.deployment import find_latest_meta, load_policy
 from imogic_jax.initialization import hold_spec, initial_search_state
 from imogic_jax.rollout import BACKENDS, PASSIVITY_MODES, Layer, make_rollout
 from imogic_jax.rollout.readings import BatchReader
@@ -64,10 +68,13 @@ from imogic_jax.training.records import device_description, versions
 
 ENGINES = tuple(name for name in BACKENDS if name != "auto")
 BASELINES = ("mj_step", "batch")
-# Constraint-solver settings for MJX: Newton iterations, line-search iterations, friction cone.
-SOLVERS = {"project": None, "fast": (4, 8, mujoco.mjtCone.mjCONE_PYRAMIDAL)}
+# MJX's constraint-solver settings: the task's (`Task.mjx_solver`, what training uses), the MJCF's
+# alone, and a cut to 4 Newton and 8 line-search iterations with pyramidal cones.
+SOLVERS = {"task": None, "project": {}, "fast": {"iterations": 4, "ls_iterations": 8, "cone": "pyramidal"}}
 BASELINE_MAX_BATCH = 1024  # a per-simulation Python loop: minutes per point beyond this
 MJX_CPU_MAX_BATCH = 64  # MJX on a CPU runs some 5e3 physics steps/s
+FIXTURES = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "checkpoints"
+LEARNED = {name: FIXTURES / name for name in ("block_task2", "peg_in_hole")}  # tests/fixtures/checkpoints/README.md
 QUICK = {"tasks": ["block_task2"], "batch": [4], "repeats": 1, "horizon": 20}
 
 
@@ -93,13 +100,12 @@ class Row:
 
 
 def variant(task: Task, solver: str) -> Task:
-    """The task with the constraint solver of `SOLVERS[solver]` (the task itself for `project`)."""
+    """The task with MJX's solver settings `SOLVERS[solver]` (the task itself for `task`)."""
     settings = SOLVERS[solver]
     if settings is None:
         return task
     copied = copy.copy(task)
-    copied.model = copy.deepcopy(task.model)
-    copied.model.opt.iterations, copied.model.opt.ls_iterations, copied.model.opt.cone = settings
+    copied.mjx_solver = settings
     return copied
 
 
@@ -110,6 +116,31 @@ def training_config(task: Task, batch: int, backend: str):
     elites = max(1, round(batch / 3))  # the paper's 15 samples and 5 elites
     return compose_config(f"task={task.name}", f"num_samples={batch}", f"num_elites={min(elites, batch - 1)}",
                           f"backend={backend}", "video=false", "figures=false")
+
+
+def learned_policies(run_dir: Path) -> policy.IMogicParams:
+    """A training run's learned policies: its mean, its best elite and its last population (stacked)."""
+    meta = find_latest_meta(run_dir)
+    which: list[str | int] = ["mean", "best_elite", *range(len(meta.get("population") or []))]
+    members = [load_policy(run_dir, which=name, dtype=np.float32)[0] for name in which]
+    return policy.IMogicParams(*(np.stack(leaves) for leaves in zip(*members, strict=True)))
+
+
+def policy_set(task: Task, batch: int, learned: Path | None):
+    """What the engines roll out: the initial distribution's samples, half of them learned policies.
+
+    With a run directory `learned`, the second half of the batch cycles through its learned
+    policies (`learned_policies`): rollouts that reach the goal through contact next to ones
+    that explore, so that the success agreement between engines means something.
+    """
+    explore = first_population(task, batch)
+    if learned is None or batch < 2:
+        return explore
+    stored = learned_policies(learned)
+    count = batch // 2
+    picks = np.arange(count) % int(stored.sharpness.shape[0])
+    return policy.IMogicParams(*(np.concatenate([first[: batch - count], second[picks]])
+                                 for first, second in zip(explore, stored, strict=True)))
 
 
 def first_population(task: Task, batch: int):
@@ -228,7 +259,7 @@ def batch_rollouts(task: Task, params, batch: int, horizon: int) -> None:
 
 def measure_baseline(task: Task, name: str, batch: int, params, repeats: int, horizon: int) -> Row:
     """One of the hand-written loops."""
-    row = Row(task.name, name, "project", batch, "none")
+    row = Row(task.name, name, "task", batch, "none")
     loop = mj_step_rollouts if name == "mj_step" else batch_rollouts
     started = time.perf_counter()
     loop(task, params, batch, horizon)
@@ -251,17 +282,17 @@ def skip_reason(engine: str, batch: int) -> str | None:
 
 def run(tasks: list[str], engines: list[str], baselines: list[str], batches: list[int], solvers: list[str], *,
         repeats: int, horizon: int | None, iterations: bool, passivity: tuple[str, ...] = ("tank",),
-        log: Callable[[str], None] = print) -> list[Row]:
+        learned: dict[str, Path] | None = None, log: Callable[[str], None] = print) -> list[Row]:
     """Every measurement; a progress line per row."""
     rows = []
     for name in tasks:
         task = make_task(name)
         steps = task.timing.horizon if horizon is None else horizon
         for batch in batches:
-            params = first_population(task, batch)
+            params = policy_set(task, batch, (learned or {}).get(name))
             reference = None
             for engine in sorted(engines, key=lambda name: name != "native"):  # the reference first
-                for solver in (solvers if engine == "mjx" else ["project"]):
+                for solver in (solvers if engine == "mjx" else ["task"]):
                     for mode in passivity:
                         reason = skip_reason(engine, batch)
                         if reason is not None:
@@ -269,18 +300,18 @@ def run(tasks: list[str], engines: list[str], baselines: list[str], batches: lis
                             log(f"{name} {engine} {solver} batch {batch}: skipped ({reason})")
                             continue
                         row, success = measure_engine(task, engine, solver, batch, params, repeats, steps, mode)
-                        if engine == "native" and solver == "project" and mode == passivity[0]:
+                        if engine == "native" and mode == passivity[0]:
                             reference = success
                         elif reference is not None:
                             row.success_agreement = float(np.mean(success == reference))
-                        if iterations and solver == "project" and mode == "tank" and horizon is None:
+                        if iterations and solver == "task" and mode == "tank" and horizon is None:
                             row.iteration_s = measure_iteration(task, engine, batch, repeats)
                         rows.append(row)
                         log(line(row))
             for baseline in baselines:
                 reason = skip_reason(baseline, batch)
                 if reason is not None:
-                    rows.append(Row(name, baseline, "project", batch, skipped=reason))
+                    rows.append(Row(name, baseline, "task", batch, skipped=reason))
                     log(f"{name} {baseline} batch {batch}: skipped ({reason})")
                     continue
                 rows.append(measure_baseline(task, baseline, batch, params, repeats, steps))
@@ -335,20 +366,23 @@ def plot(rows: list[Row], path: Path, title: str) -> None:
 
     measured = [row for row in rows if not row.skipped]
     figure, (rate_axis, iteration_axis) = plt.subplots(1, 2, figsize=(11, 4.2))
-    for key in sorted({(row.task, row.engine, row.solver, row.passivity) for row in measured}):
+    for index, key in enumerate(sorted({(row.task, row.engine, row.solver, row.passivity) for row in measured})):
         points = sorted((row.batch, row.physics_steps_per_second, row.iteration_s) for row in measured
                         if (row.task, row.engine, row.solver, row.passivity) == key)
-        label = " ".join(part for part in key if part not in ("project", "tank", "none"))
-        rate_axis.plot([p[0] for p in points], [p[1] for p in points], marker="o", label=label)
+        label = " ".join(part for part in key if part not in ("task", "tank", "none"))
+        style = {"marker": "o", "label": label, "color": f"C{index % 10}", "linestyle": "-" if index < 10 else "--"}
+        rate_axis.plot([p[0] for p in points], [p[1] for p in points], **style)
         timed = [p for p in points if p[2] is not None]
         if timed:
-            iteration_axis.plot([p[0] for p in timed], [p[2] for p in timed], marker="o", label=label)
+            iteration_axis.plot([p[0] for p in timed], [p[2] for p in timed], **style)
     rate_axis.set(xscale="log", yscale="log", xlabel="rollouts in the batch", ylabel="physics steps/s")
     iteration_axis.set(xscale="log", yscale="log", xlabel="population (rollouts per iteration)",
                        ylabel="s per ES iteration (ask + rollouts + tell)")
     for axis in (rate_axis, iteration_axis):
         axis.grid(True, which="both", alpha=0.3)
     rate_axis.legend(fontsize=7)
+    if iteration_axis.lines:
+        iteration_axis.legend(fontsize=7)
     figure.suptitle(title, fontsize=9)
     figure.tight_layout()
     figure.savefig(path, dpi=120)
@@ -362,6 +396,17 @@ def _positive(text: str) -> int:
     return value
 
 
+def _learned(pairs: list[str], parser: argparse.ArgumentParser) -> dict[str, Path]:
+    learned = {}
+    for pair in pairs:
+        name, _, path = pair.partition("=")
+        if name not in TASK_NAMES or not Path(path).is_dir():
+            parser.error(f"--policies {pair!r} is not allowed; allowed: TASK=RUN_DIR with a task among {TASK_NAMES} "
+                         "and an existing run directory")
+        learned[name] = Path(path)
+    return learned
+
+
 def main(argv: list[str] | None = None) -> None:
     """Parses the arguments, measures, writes the JSON, the table and the figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -369,8 +414,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--engines", nargs="+", choices=ENGINES, default=list(ENGINES))
     parser.add_argument("--baselines", nargs="*", choices=BASELINES, default=list(BASELINES))
     parser.add_argument("--batch", nargs="+", type=_positive, default=[15, 64, 256, 1024])
-    parser.add_argument("--solver", nargs="+", choices=tuple(SOLVERS), default=["project"],
-                        help="MJX's constraint-solver settings (the native engine keeps the task's)")
+    parser.add_argument("--solver", nargs="+", choices=tuple(SOLVERS), default=["task"],
+                        help="MJX's constraint-solver settings (the native engine keeps the MJCF's)")
+    parser.add_argument("--policies", nargs="*", default=[f"{name}={path}" for name, path in LEARNED.items()],
+                        metavar="TASK=RUN_DIR",
+                        help="a training run whose learned policies fill half of each batch (default: the test "
+                             "fixtures' checkpoints); none: only the initial distribution")
     parser.add_argument("--passivity", nargs="+", choices=PASSIVITY_MODES, default=["tank"],
                         help="the engines' passivity layer: the gate on (tank) or the observer only (off)")
     parser.add_argument("--repeats", type=_positive, default=3)
@@ -391,7 +440,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"device: {device}; versions: {versions()}", flush=True)
     rows = run(args.tasks, args.engines, args.baselines, args.batch, args.solver, repeats=args.repeats,
                horizon=horizon, iterations=args.iterations, passivity=tuple(args.passivity),
-               log=lambda text: print(text, flush=True))
+               learned=_learned(args.policies, parser), log=lambda text: print(text, flush=True))
     args.out.mkdir(parents=True, exist_ok=True)
     document = {"device": device, "cpu_count": os.cpu_count(), "versions": versions(),
                 "date": time.strftime("%Y-%m-%d"), "quick": args.quick, "rows": [dataclasses.asdict(r) for r in rows]}

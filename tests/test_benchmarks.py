@@ -22,7 +22,7 @@ def test_the_quick_run_measures_every_engine_and_baseline_and_writes_its_outputs
         assert row["skipped"] is None and row["physics_steps_per_second"] > 0 and row["peak_host_mb"] > 0
     assert 0.0 <= rows["mjx"]["success_agreement"] <= 1.0  # against the native engine, same policies
     table = (tmp_path / "throughput.md").read_text()
-    assert "| block_task2 | batch | project | none | 4 |" in table and "1.00x" in table
+    assert "| block_task2 | batch | task | none | 4 |" in table and "1.00x" in table
     assert (tmp_path / "throughput.png").stat().st_size > 0
 
 

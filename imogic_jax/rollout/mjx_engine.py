@@ -3,11 +3,17 @@
 `jit(summarize_records . vmap(rollout))`, where one rollout is a `lax.scan` over control steps with a
 `lax.fori_loop` over physics substeps (`mjx.step`) inside. One flat batch axis only: nested
 vmaps (population x episodes) over contact-rich MJX have failed before. Runs in JAX's default
-precision (float32 unless x64 is enabled), on CPU or an accelerator.
+precision (float32 unless x64 is enabled), on CPU or an accelerator. The constraint solver is the
+task's MJCF's, with the settings of `Task.mjx_solver` where the task gives them (`solver_model`).
 """
+
+import copy
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from jax import lax
 from mujoco import mjx
 
@@ -15,6 +21,30 @@ from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.step import Layer, StepRecord, control_step, initial_tank
 from imogic_jax.rollout.summary import Rollouts, summarize_records
 from imogic_jax.tasks.base import Readings, Task
+from imogic_jax.validation import is_int, reject_unknown, require
+
+CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+SOLVER_KEYS = ("iterations", "ls_iterations", "cone")
+
+
+def solver_model(model: mujoco.MjModel, solver: Mapping[str, Any]) -> mujoco.MjModel:
+    """`model` with the constraint-solver settings `solver` (`Task.mjx_solver`); itself if none.
+
+    Raises:
+        ValueError: an unknown key, a count below 1, or an unknown cone.
+    """
+    if not solver:
+        return model
+    reject_unknown(solver, SOLVER_KEYS, "MJX solver setting")
+    changed = copy.deepcopy(model)
+    for key in ("iterations", "ls_iterations"):
+        if key in solver:
+            require(is_int(solver[key]) and solver[key] >= 1, f"mjx_solver.{key}", solver[key], "an integer >= 1")
+            setattr(changed.opt, key, int(solver[key]))
+    if "cone" in solver:
+        require(solver["cone"] in CONES, "mjx_solver.cone", solver["cone"], f"one of {tuple(CONES)}")
+        changed.opt.cone = CONES[solver["cone"]]
+    return changed
 
 
 def readings_from_mjx(model: mjx.Model, data: mjx.Data, site_id: int, body_id: int) -> Readings:
@@ -49,7 +79,7 @@ class MjxRollout:
 
     def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int, layer: Layer):
         self.num_rollouts = num_rollouts
-        model = mjx.put_model(task.model)
+        model = mjx.put_model(solver_model(task.model, task.mjx_solver))
         template = mjx.make_data(model)
         num_substeps = task.timing.num_substeps
 

@@ -114,6 +114,12 @@ class Task(abc.ABC):
     # angular_speed (rad/s), torque (per joint, N m or N) and wrench (|u|), with room above what
     # the policies learned here use.
     safety_limits: Mapping[str, float] = {"speed": 2.0, "angular_speed": 6.0, "torque": 100.0, "wrench": 500.0}
+    # The constraint solver MJX runs this task with, where it differs from the MJCF's (which the
+    # native engine always uses): `iterations`, `ls_iterations`, `cone` ("pyramidal" or
+    # "elliptic"). Chosen by measurement (BENCHMARKS.md): fewer Newton and line-search
+    # iterations cost an accelerator far less time, and the success agreement with the native
+    # engine must stay within the engines' agreement tests.
+    mjx_solver: Mapping[str, Any] = {}
 
     @abc.abstractmethod
     def observe(self, readings: Readings) -> Observation:

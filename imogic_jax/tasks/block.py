@@ -88,6 +88,10 @@ class BlockInsertion(Task):
     free_motion_options = {"start_radius": 0.3}  # free-motion checks start up to 0.3 m away
     # Learned Task 1 policies push with up to about 900 N and hit the slot at up to 12 m/s.
     safety_limits = {"speed": 20.0, "angular_speed": 1.0, "torque": 2000.0, "wrench": 2000.0}
+    # MJX with 4 Newton and 8 line-search iterations and pyramidal cones: the same success as the
+    # native engine on every rollout of benchmarks.throughput's policy sets (BENCHMARKS.md), at a
+    # fraction of the MJCF's 20 / 50 / elliptic on an accelerator.
+    mjx_solver = {"iterations": 4, "ls_iterations": 8, "cone": "pyramidal"}
 
     def __init__(
         self,

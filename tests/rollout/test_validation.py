@@ -101,3 +101,19 @@ def test_population_wrapper_checks(point_mass_task, inputs):
     with pytest.raises(ValueError, match=r"expected \(P, K\)"):
         rollout(point_mass_task, jax.tree.map(lambda leaf: leaf[0], params), qpos,
                 backend="native", horizon=1)
+
+
+def test_mjx_solver_settings_apply_to_a_copy_and_bad_ones_are_named(point_mass_task):
+    from imogic_jax.rollout.mjx_engine import solver_model
+    from imogic_jax.tasks import make_task
+
+    block = make_task("block_task2")
+    changed = solver_model(block.model, block.mjx_solver)
+    assert (changed.opt.iterations, changed.opt.ls_iterations, int(changed.opt.cone)) == (4, 8, 0)  # pyramidal
+    assert (block.model.opt.iterations, block.model.opt.ls_iterations) == (20, 50)  # the native engine's stay
+    assert solver_model(point_mass_task.model, {}) is point_mass_task.model
+    for settings, message in (({"iterations": 0}, "mjx_solver.iterations = 0"),
+                              ({"cone": "round"}, "mjx_solver.cone = 'round'"),
+                              ({"tolerance": 1e-9}, "unknown MJX solver setting")):
+        with pytest.raises(ValueError, match=message):
+            solver_model(block.model, settings)
