@@ -28,9 +28,9 @@ iterations and line search and uses pyramidal cones). The native engine always r
 of each batch from the task's initial search distribution (the first iteration's population of a
 training run with the task's settings, certified for the hold), half cycling through the learned
 policies of a training run (`--policies`; by default the test fixtures' block Task 2 and peg
-checkpoints), so that contact and success are part of what the engines must agree on. Baselines above `BASELINE_MAX_BATCH` simulations
-and the MJX engine on a CPU above `MJX_CPU_MAX_BATCH` are reported as skipped rows (they would
-take minutes per point); so is an engine this machine cannot run.
+checkpoints), so that contact and success are part of what the engines must agree on.
+Baselines above `BASELINE_MAX_BATCH` simulations and the MJX engine on a CPU above
+`MJX_CPU_MAX_BATCH` are reported as skipped rows (they would take minutes per point).
 
 Writes `throughput.json` (every row, the device, core count and library versions),
 `throughput.md` (the table, with each row's ratio to the `batch` baseline of the same task and
