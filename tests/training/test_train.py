@@ -3,6 +3,7 @@ programs, multirun, and errors for bad input."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -94,6 +95,28 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_run(tmp_path):
     assert [record["iteration"] for record in records] == [1, 2, 3, 4]
 
 
+def test_checkpoints_every_n_iterations_and_a_resume_re_runs_the_rest_identically(tmp_path):
+    uninterrupted, killed = tmp_path / "a", tmp_path / "b"
+    quiet_train(compose_config("iterations=4", "checkpoint_every=2", "figures=false", *QUIET), uninterrupted)
+    assert sorted(int(path.name) for path in (uninterrupted / "checkpoints").iterdir() if path.name.isdigit()) == [2, 4]
+    # Killed after iteration 3's metrics: its newest checkpoint is that of iteration 2.
+    quiet_train(compose_config("iterations=3", "checkpoint_every=2", "figures=false", *QUIET), killed)
+    shutil.rmtree(killed / "checkpoints" / "3")
+    (killed / "summary.json").unlink()
+    quiet_train(compose_config("iterations=4", "checkpoint_every=2", "figures=false", "resume=true", *QUIET), killed)
+    _, state_a = latest_state(uninterrupted)
+    iteration_b, state_b = latest_state(killed)
+    assert iteration_b == 4
+    for leaf_a, leaf_b in zip(jax.tree.leaves(state_a), jax.tree.leaves(state_b), strict=True):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+
+    def records(run):
+        return [{key: value for key, value in json.loads(line).items() if key != "wall_s"}
+                for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+    assert records(killed) == records(uninterrupted) and [r["iteration"] for r in records(killed)] == [1, 2, 3, 4]
+
+
 def test_two_seeds_in_one_program_equal_two_single_seed_runs(tmp_path):
     quiet_train(compose_config("iterations=2", "num_seeds=2", "figures=false", *QUIET), tmp_path / "both")
     quiet_train(compose_config("iterations=2", "seed=0", "figures=false", *QUIET), tmp_path / "s0")
@@ -155,6 +178,7 @@ def test_resume_refuses_a_search_state_that_could_sample_unstable_parameters(tmp
         ("init_attractors=[[0.1,0.2],[0.3,0.4]]", ValueError, "'init_attractors'"),
         ("task.reward.force_weight=-1", ValueError, "BlockReward.force_weight"),
         ("task.reward.bogus=1", ConfigCompositionException, "bogus"),
+        ("checkpoint_every=0", ValueError, "'checkpoint_every' = 0"),
     ],
 )
 def test_bad_config_is_rejected_naming_the_key(override, error, message):
