@@ -20,7 +20,7 @@ without the passivity layer, the way a user would write the loop), and batch siz
   than the native engine with the task's own settings, the fraction of rollouts whose success
   agrees with it (the same sampled policies);
 - peak memory: the process's resident set (host) and the device's peak bytes in use where the
-  device reports them.
+  device reports them, both the process's peak so far (so the column only grows row by row).
 
 `--solver` runs MJX under other constraint-solver settings (`SOLVERS`: `task` is what training
 uses, `Task.mjx_solver` over the MJCF's; `project` the MJCF's alone; `fast` cuts Newton's
@@ -94,8 +94,8 @@ class Row:
     success_rate: float | None = None
     diverged: int | None = None
     success_agreement: float | None = None  # with the native engine, task settings, same policies
-    peak_host_mb: float | None = None
-    peak_device_mb: float | None = None
+    peak_host_mb: float | None = None  # the process's peak so far (resident set): it only grows row by row
+    peak_device_mb: float | None = None  # the device's peak bytes in use so far, where it reports them
     skipped: str | None = None
 
 
@@ -290,7 +290,7 @@ def run(tasks: list[str], engines: list[str], baselines: list[str], batches: lis
         steps = task.timing.horizon if horizon is None else horizon
         for batch in batches:
             params = policy_set(task, batch, (learned or {}).get(name))
-            reference = None
+            reference: dict[str, np.ndarray] = {}  # the native engine's successes, per layer mode
             for engine in sorted(engines, key=lambda name: name != "native"):  # the reference first
                 for solver in (solvers if engine == "mjx" else ["task"]):
                     for mode in passivity:
@@ -300,11 +300,11 @@ def run(tasks: list[str], engines: list[str], baselines: list[str], batches: lis
                             log(f"{name} {engine} {solver} batch {batch}: skipped ({reason})")
                             continue
                         row, success = measure_engine(task, engine, solver, batch, params, repeats, steps, mode)
-                        if engine == "native" and mode == passivity[0]:
-                            reference = success
-                        elif reference is not None:
-                            row.success_agreement = float(np.mean(success == reference))
-                        if iterations and solver == "task" and mode == "tank" and horizon is None:
+                        if engine == "native":
+                            reference[mode] = success
+                        elif mode in reference:
+                            row.success_agreement = float(np.mean(success == reference[mode]))
+                        if iterations and solver == "task" and mode == "tank" and horizon is None and batch > 1:
                             row.iteration_s = measure_iteration(task, engine, batch, repeats)
                         rows.append(row)
                         log(line(row))
@@ -338,7 +338,7 @@ def markdown(rows: list[Row]) -> str:
                 if row.engine == "batch" and row.physics_steps_per_second}
     lines = ["| task | engine | solver | layer | batch | physics steps/s | vs mujoco.batch | s per rollout | "
              "first call [s] | s per ES iteration | success | diverged | agreement with native | "
-             "peak host / device [MB] |",
+             "process peak so far, host / device [MB] |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         if row.skipped:
@@ -392,7 +392,7 @@ def plot(rows: list[Row], path: Path, title: str) -> None:
 def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
-        raise argparse.ArgumentTypeError(f"batch sizes must be >= 1, got {value}")
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
     return value
 
 

@@ -27,7 +27,7 @@ def test_the_quick_run_measures_every_engine_and_baseline_and_writes_its_outputs
 
 
 def test_bad_arguments_name_what_is_allowed():
-    for arguments, message in ((["--batch", "0"], "batch sizes must be >= 1"),
+    for arguments, message in ((["--batch", "0"], "must be an integer >= 1, got 0"),
                                (["--tasks", "block_task9"], "invalid choice: 'block_task9'"),
                                (["--engines", "warp"], "invalid choice: 'warp'")):
         result = subprocess.run([sys.executable, "-m", "benchmarks.throughput", *arguments], cwd=REPO,

@@ -55,7 +55,10 @@ def main(cfg: DictConfig) -> None:
     except (CheckpointError, ArmingError, ValueError) as error:
         fail(PROGRAM, error)
     except KeyboardInterrupt:
-        fail(PROGRAM, "interrupted before arming; no torque was sent", status=1)
+        fail(PROGRAM, "interrupted outside the control loop (while arming, or while the record was written "
+                      "after it); the robot got STOP if it was armed", status=1)
+    except OSError as error:  # the link: robot.bind taken, an unreachable address
+        fail(PROGRAM, f"the robot link failed: {error} (robot.bind = {config.robot.bind!r})")
     except RuntimeError as error:  # the loop failed (ExecutorError, report written) or the robot did not start
         fail(PROGRAM, error, status=1)
     if report["safety_stop"]:

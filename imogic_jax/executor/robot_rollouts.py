@@ -155,9 +155,16 @@ class RobotRollouts:
         return Loop(self.link, self.limits, self.period, self.workspace, log=log, stop_request=stop_request,
                     progress=None)
 
-    def _run(self, loop: Loop, segment: Segment, ticks: list[Tick] | None = None) -> None:
+    def _run(self, loop: Loop, segment: Segment, ticks: list[Tick] | None = None, *,
+             off_grid_ends: bool = False) -> None:
+        """Runs a segment; a safety stop, or a condition not met in time, stops the session.
+
+        With `off_grid_ends`, a segment that ended by its duration after ticks off the control
+        grid returns instead (the caller runs it again).
+        """
         end = loop.run(segment, ticks=ticks)
-        if end.safe or (end.reason == "duration" and segment.done is not None):
+        off_grid = loop.stale_ticks + loop.repeated_ticks + loop.skipped > 0
+        if end.safe or (end.reason == "duration" and segment.done is not None and not (off_grid_ends and off_grid)):
             self.link.stop(self.task.model.nv)
             why = end.reason if end.safe else f"did not finish within {segment.duration_s:g} s"
             raise RobotStopError(f"robot stopped: {why}; the finished rollouts are in {self.journal}, "
@@ -177,7 +184,7 @@ class RobotRollouts:
         self.link.poll()
         state = self.link.state
         assert state is not None  # connected() waited for the first state
-        check_state(state.qpos, state.qvel, self.task)
+        check_state(state.qpos, state.qvel, self.task)  # before the task's maps read it
         current = np.asarray(self.task.observation_at(state.qpos, state.qvel).s, np.float64)
         waypoints = [*self.task.return_waypoints(current), self.start]
         check_arming(self._controller(self.return_params, waypoints[0]), state.qpos, state.qvel, self.limits,
@@ -203,6 +210,7 @@ class RobotRollouts:
         it runs again, up to `ROLLOUT_ATTEMPTS` times.
 
         Raises:
+            ArmingError: the robot's state before a return move breaks a limit.
             RobotStopError: a safety stop, an interrupt, or no rollout on the grid in
                 `ROLLOUT_ATTEMPTS` attempts.
         """
@@ -210,16 +218,18 @@ class RobotRollouts:
         stop_request = StopRequest()
         for attempt in range(1, ROLLOUT_ATTEMPTS + 1):
             ticks: list[Tick] = []
-
-            def enough(_tick: Tick, ticks: list[Tick] = ticks) -> bool:
-                return len(ticks) >= horizon + 1
-
             with stop_request.installed(), realtime():
                 self.return_to_start(self._loop(None, stop_request))
                 rollout_log = tick_log.TickLog(log_path, dim=self.task.dim, num_joints=self.task.model.nv)
                 loop = self._loop(rollout_log, stop_request)
+
+                def enough(_tick: Tick, ticks: list[Tick] = ticks, loop: Loop = loop) -> bool:
+                    # T + 1 states on the grid, or the first tick off it (the attempt is lost).
+                    return len(ticks) >= horizon + 1 or loop.stale_ticks + loop.repeated_ticks > 0
+
                 try:
-                    self._run(loop, Segment(self._controller(params), (horizon + 5) * self.period, enough), ticks)
+                    self._run(loop, Segment(self._controller(params), (horizon + 5) * self.period, enough), ticks,
+                              off_grid_ends=True)
                 finally:
                     rollout_log.close()
             off_grid = loop.stale_ticks + loop.repeated_ticks + loop.skipped

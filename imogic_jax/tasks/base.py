@@ -13,6 +13,7 @@ runs the same formulas as training without JAX dispatch.
 import abc
 import dataclasses
 from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Any, NamedTuple
 
 import jax
@@ -119,7 +120,7 @@ class Task(abc.ABC):
     # "elliptic"). Chosen by measurement (BENCHMARKS.md): fewer Newton and line-search
     # iterations cost an accelerator far less time, and the success agreement with the native
     # engine must stay within the engines' agreement tests.
-    mjx_solver: Mapping[str, Any] = {}
+    mjx_solver: Mapping[str, Any] = MappingProxyType({})
 
     @abc.abstractmethod
     def observe(self, readings: Readings) -> Observation:

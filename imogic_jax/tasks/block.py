@@ -15,6 +15,7 @@ Geometry and contact settings are in `assets/block_insertion.xml` (why each sett
 
 import dataclasses
 from pathlib import Path
+from types import MappingProxyType
 from typing import override
 
 import jax.numpy as jnp
@@ -88,10 +89,11 @@ class BlockInsertion(Task):
     free_motion_options = {"start_radius": 0.3}  # free-motion checks start up to 0.3 m away
     # Learned Task 1 policies push with up to about 900 N and hit the slot at up to 12 m/s.
     safety_limits = {"speed": 20.0, "angular_speed": 1.0, "torque": 2000.0, "wrench": 2000.0}
-    # MJX with 4 Newton and 8 line-search iterations and pyramidal cones: the same success as the
-    # native engine on every rollout of benchmarks.throughput's policy sets (BENCHMARKS.md), at a
-    # fraction of the MJCF's 20 / 50 / elliptic on an accelerator.
-    mjx_solver = {"iterations": 4, "ls_iterations": 8, "cone": "pyramidal"}
+    # MJX with 4 Newton and 8 line-search iterations and pyramidal cones: the native engine's
+    # success on 96 of 96 contact-rich rollouts (the sets of tests/rollout/test_block.py) and on
+    # every rollout of benchmarks.throughput's policy sets, several times faster than the MJCF's
+    # 20 / 50 / elliptic (BENCHMARKS.md).
+    mjx_solver = MappingProxyType({"iterations": 4, "ls_iterations": 8, "cone": "pyramidal"})
 
     def __init__(
         self,

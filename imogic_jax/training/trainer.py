@@ -36,7 +36,8 @@ logger = logging.getLogger(__name__)
 ENERGY_RISE_TOLERANCE = 1e-3
 # Keys of the configuration that a resumed run may change; any other must match the checkpoint's.
 RESUMABLE_CHANGES = frozenset(  # (not stability, passivity, ...: they change the algorithm)
-    {"iterations", "resume", "video", "figures", "checkpoints_to_keep", "deploy", "num_random_starts"}
+    {"iterations", "resume", "video", "figures", "checkpoints_to_keep", "checkpoint_every", "deploy",
+     "num_random_starts"}
 )
 
 
@@ -419,11 +420,14 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
 
 def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[str], None]) -> dict[str, Any] | None:
     metrics_path = run_dir / METRICS_FILE
-    if config.resume and config.backend == "robot" and trainer.checkpointer.latest_iteration() is None:
-        # Stopped during the first iteration: its finished rollouts are in the robot's journal.
+    if (config.resume and trainer.checkpointer.latest_iteration() is None
+            and (config.backend == "robot" or metrics_path.exists())):
+        # Stopped before its first checkpoint: the iterations run again, identically (on a robot
+        # the finished rollouts come from its journal).
         state, done = trainer.fresh_state(), 0
         metrics_path.write_text("")
-        log(f"resuming {run_dir} before its first checkpoint: finished rollouts come from the robot's journal")
+        log(f"resuming {run_dir} before its first checkpoint: its iterations run again from the start"
+            + (" (finished rollouts from the robot's journal)" if config.backend == "robot" else ""))
     elif config.resume:
         state, done = trainer.restore()
         truncate_metrics(metrics_path, done)
@@ -438,10 +442,16 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
         metrics_path.write_text("")
     started = time.perf_counter()
     history = _records_by_iteration(metrics_path)
+    saved = done
     with _Interrupt() as interrupt, metrics_path.open("a") as metrics_file:
         for iteration in range(done, config.iterations):
             tick = time.perf_counter()
-            state, population, rollouts, metrics = trainer.step(state, iteration)
+            try:
+                state, population, rollouts, metrics = trainer.step(state, iteration)
+            except Exception:
+                if iteration > saved:  # keep the iterations done since the last checkpoint
+                    trainer.checkpointer.save(iteration, state, trainer.meta(state))
+                raise
             records = trainer.iteration_records(metrics, rollouts, iteration + 1, time.perf_counter() - tick)
             # Metrics before the checkpoint: a kill in between leaves a record that resume drops.
             metrics_file.writelines(json.dumps(record) + "\n" for record in records)
@@ -454,6 +464,7 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
                     or (iteration + 1) % config.checkpoint_every == 0):
                 trainer.checkpointer.save(iteration + 1, state, trainer.meta(
                     state, population, np.asarray(rollouts.total_return).reshape(trainer.num_seeds, -1)))
+                saved = iteration + 1
             log(progress_line(trainer.task.name, records, config.iterations))
             if interrupt.requested:
                 log(f"interrupted after iteration {iteration + 1}: checkpoint saved; continue with "

@@ -21,10 +21,11 @@ BLOCK_MASS = 2.04  # kg: the block and the armature of its slide joints
 # is then 1 cm short of the walls' front faces at x = 0.35 m.
 FREE_MAX_X = 0.29
 # Success agreement on contact-rich sets like the one below: 96 of 96 over six sets of 16 (30%
-# successes). Outcomes near the 10 mm threshold may flip between float32 and float64 physics,
-# so 14 of 16 are required. (With the model's earlier solver caps, iterations 10 and
-# ls_iterations 10, 90 of 96 agreed: the line searches stopped short at the first impact on
-# the slot's mouth, at different points in MuJoCo and MJX.)
+# successes), with MJX under the MJCF's solver and under the block's `mjx_solver` alike. Outcomes
+# near the 10 mm threshold may flip between float32 and float64 physics, so 14 of 16 are
+# required. (With the model's earlier solver caps, iterations 10 and ls_iterations 10, 90 of 96
+# agreed: the line searches stopped short at the first impact on the slot's mouth, at different
+# points in MuJoCo and MJX.)
 MIN_AGREEMENT = 14 / 16
 
 

@@ -31,6 +31,10 @@
       slid out, and (at 4 ms contact) 42 of 100 policies changed outcome when the timestep
       was halved.
     - elliptic friction cones: the exact Coulomb cone rather than its pyramid approximation.
+    These are the native engine's settings. MJX runs the block with 4 Newton and 8 line-search
+    iterations and pyramidal cones (BlockInsertion.mjx_solver), several times faster there: on
+    the contact-rich sets of tests/rollout/test_block.py (6 x 16 policies, 28 successes) its
+    outcomes agreed with the native engine's on 96 of 96, as with these settings (BENCHMARKS.md).
   -->
   <option timestep="0.002" integrator="implicitfast" cone="elliptic" solver="Newton"
           iterations="20" ls_iterations="50" gravity="0 0 0"/>
