@@ -99,6 +99,7 @@ class Loop:
         self.lateness_us: list[float] = []
         self.compute_us: list[float] = []
         self.gate_ticks = 0
+        self.last_tick: Tick | None = None  # the newest controller tick of any segment
 
     def run(self, segment: Segment, *, ticks: list[Tick] | None = None) -> LoopEnd:
         """Runs one segment; appends its controller ticks to `ticks` when given."""
@@ -167,6 +168,7 @@ class Loop:
             tick = controller.tick(state.qpos, state.qvel)
             compute_ns = time.perf_counter_ns() - started
             last, last_sequence = tick, state.header.sequence
+            self.last_tick = tick
             reason = (safety.outside_workspace(tick.s, *self.workspace) or safety.too_fast(tick.sd, limits)
                       or self.clips.update(tick.wrench_clipped or tick.torque_clipped)
                       or safety.tank_depleted(tick.tank_level, controller.initial_lyapunov or 0.0, limits))

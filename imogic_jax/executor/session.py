@@ -120,8 +120,8 @@ def deploy(config: ExecutorConfig, out_dir: Path, *, log: Callable[[str], None] 
         except Exception as error:  # noqa: BLE001 (the robot gets STOP and the report names it; raised below)
             failure = error
             stop_ns = time.monotonic_ns()
-            end = LoopEnd(f"executor error: {type(error).__name__}: {error}", True, None, (stop_ns - begin_ns) / 1e9,
-                          stop_ns)
+            end = LoopEnd(f"executor error: {type(error).__name__}: {error}", True, loop.last_tick,
+                          (stop_ns - begin_ns) / 1e9, stop_ns)
         finally:
             link.stop(task.model.nv)
             ticks_log.close()

@@ -317,3 +317,27 @@ def test_the_command_line_without_a_checkpoint_says_what_is_required():
     result = subprocess.run([sys.executable, "-m", "imogic_jax.executor"], cwd=REPO, capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 2 and "checkpoint=PATH is required" in result.stderr
+
+
+def test_an_error_in_the_loop_stops_the_robot_writes_the_record_and_is_raised(tmp_path, monkeypatch):
+    from imogic_jax.executor.controller import Controller
+    from imogic_jax.executor.session import ExecutorError
+
+    tick, calls = Controller.tick, []
+
+    def failing_tick(self, qpos, qvel):
+        calls.append(1)
+        if len(calls) > 60:  # the arming preview, then about 0.6 s of the loop
+            raise FloatingPointError("a bug in the controller")
+        return tick(self, qpos, qvel)
+
+    monkeypatch.setattr(Controller, "tick", failing_tick)
+    config = compose_config(f"checkpoint={CHECKPOINTS / 'block_task1'}", "progress_s=0", "duration_s=3")
+    out = tmp_path / "run"
+    with pytest.raises(ExecutorError, match="the loop failed after") as raised:
+        deploy(config, out, log=lambda _line: None)
+    assert isinstance(raised.value.__cause__, FloatingPointError)
+    report = json.loads((out / tick_log.REPORT_FILE).read_text())
+    assert report["stopped_by"] == "executor error: FloatingPointError: a bug in the controller"
+    assert report["safety_stop"] and report["ticks"] == len(tick_log.read_log(out / tick_log.LOG_FILE)["time_s"]) > 50
+    assert report["sim_robot"]["stopped_by"] == "stop command"
