@@ -169,7 +169,8 @@ class Loop:
             compute_ns = time.perf_counter_ns() - started
             last, last_sequence = tick, state.header.sequence
             self.last_tick = tick
-            reason = (safety.outside_workspace(tick.s, *self.workspace) or safety.too_fast(tick.sd, limits)
+            reason = (safety.non_finite_command(tick.command)
+                      or safety.outside_workspace(tick.s, *self.workspace) or safety.too_fast(tick.sd, limits)
                       or self.clips.update(tick.wrench_clipped or tick.torque_clipped)
                       or safety.tank_depleted(tick.tank_level, controller.initial_lyapunov or 0.0, limits))
             if reason is not None:

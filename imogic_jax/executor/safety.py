@@ -122,6 +122,14 @@ def tank_depleted(level: float, initial_lyapunov: float, limits: Limits) -> str 
     return None
 
 
+def non_finite_command(torque: np.ndarray) -> str | None:
+    """The reason to stop if a computed torque is not finite (the protocol refuses to send it)."""
+    bad = np.flatnonzero(~np.isfinite(torque))
+    if bad.size:
+        return f"non-finite command: torque[{bad[0]}] = {torque[bad[0]]}"
+    return None
+
+
 def wrong_size(qpos: np.ndarray, qvel: np.ndarray, nq: int, nv: int) -> str | None:
     """The reason to stop if a state does not have the task's nq positions and nv velocities."""
     if qpos.size != nq or qvel.size != nv:

@@ -75,3 +75,8 @@ def test_a_closed_socket_ends_a_drain_instead_of_spinning():
 def test_a_state_of_the_wrong_size_is_named():
     assert safety.wrong_size(np.zeros(3), np.zeros(2), 2, 2).startswith("state size: 3 positions")
     assert safety.wrong_size(np.zeros(2), np.zeros(2), 2, 2) is None
+
+
+def test_a_non_finite_command_is_a_named_stop():
+    assert safety.non_finite_command(np.array([0.0, np.inf])) == "non-finite command: torque[1] = inf"
+    assert safety.non_finite_command(np.zeros(2)) is None
