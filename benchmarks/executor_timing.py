@@ -158,7 +158,7 @@ def faults(checkpoint: Path, out: Path) -> list[dict]:
     case("push (-100 N, 50 ms)", "absorbed: no stop, V back below half its peak", "robot.sim.push_at_s=1.0",
          "robot.sim.push_force=-100", "robot.sim.push_ms=50",
          measure=lambda _r, log: {"V_peak_J": round(float(np.nanmax(log["V"][log["time_s"] > 0.9])), 3),
-                                 "V_end_J": round(float(log["V"][-1]), 4)})
+                                 "V_end_J": round(float(log["V"][np.isfinite(log["V"])][-1]), 4)})
     for name, change in (("tampered checkpoint (S0 not positive definite)", "negative"),
                          ("tampered checkpoint (damping x100)", "damping"), ("wrong-task checkpoint", "task")):
         with tempfile.TemporaryDirectory() as scratch:

@@ -73,7 +73,11 @@ def test_a_peg_policy_inserts_through_the_executor_with_a_complete_record(tmp_pa
     steps = np.diff(logged["time_s"] - logged["lateness_us"] / 1e6) / 0.01
     np.testing.assert_allclose(steps, np.round(steps), atol=0.05)
     assert np.sum(np.round(steps) - 1) == report["skipped_ticks"] and report["overruns"] <= 3
-    assert np.all(np.isfinite(logged["V"])) and np.all(np.isfinite(logged["torque0"]))
+    # Every tick computed V and torques, but one without a new state (a starved robot process on a
+    # loaded machine), which sends the last torques again.
+    repeated = (logged["flags"] & tick_log.REPEATED) != 0
+    assert repeated.sum() == report["repeated_ticks"] <= 3
+    assert np.all(np.isfinite(logged["V"][~repeated])) and np.all(np.isfinite(logged["torque0"]))
 
 
 def test_a_fifth_of_the_states_dropped_is_counted_and_the_run_goes_on(tmp_path):
@@ -120,7 +124,8 @@ def test_a_goal_outside_the_workspace_stops_the_tick_it_is_left(tmp_path):
     stop = logged["flags"] & tick_log.STOPPING
     assert stop[-1] and not np.any(stop[:-1])
     high = 1.20 - 0.40 + 0.05  # the block's workspace edge in s, plus the margin
-    assert logged["s0"][-1] > high and logged["s0"][-2] <= high  # stopped at the first tick outside
+    s0 = logged["s0"][np.isfinite(logged["s0"])]  # the ticks that computed s (not HOLD or repeated ones)
+    assert s0[-1] > high and s0[-2] <= high  # stopped at the first tick outside
 
 
 def test_a_push_is_absorbed_without_a_stop(tmp_path):
@@ -128,10 +133,11 @@ def test_a_push_is_absorbed_without_a_stop(tmp_path):
                          "robot.sim.push_force=-100", "robot.sim.push_ms=50")
     assert report["stopped_by"] == "duration" and not report["safety_stop"]
     push_s = (report["sim_robot"]["events"]["push_ns"] - report["log_time_origin_ns"]) / 1e9
-    after = logged["time_s"] > push_s
+    computed = np.isfinite(logged["V"])  # HOLD and repeated ticks log no V
+    after = (logged["time_s"] > push_s) & computed
     energy = logged["V"][after]
     peak = int(np.argmax(energy))
-    assert energy[peak] > 10 * max(logged["V"][~after][-1], 1e-9)  # the push put energy in
+    assert energy[peak] > 10 * max(logged["V"][~after & computed][-1], 1e-9)  # the push put energy in
     assert energy[-1] < 0.5 * energy[peak]  # and the policy takes it out again
 
 
