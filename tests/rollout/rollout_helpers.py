@@ -80,3 +80,14 @@ def replace_rows(params: IMogicParams, rows, replacement: IMogicParams) -> IMogi
         return leaf
 
     return IMogicParams(*(put(a, b) for a, b in zip(params, replacement, strict=True)))
+
+
+BLOCK_MASS = 2.04  # kg: the block and the armature of its slide joints
+
+
+def block_contact_set(task, rng: np.random.Generator, num: int) -> tuple[IMogicParams, np.ndarray]:
+    """Axis-aligned spring-dampers that reach and push into the block's slot within 1 s, from the
+    task's random starts: laterally stiff ones align and slide in, the others jam at the mouth.
+    Two inactive mixture components. Returns the params (leading axis `num`) and (num, nq) starts."""
+    stiffness = np.stack([10 ** rng.uniform(1.5, 2.8, num), 10 ** rng.uniform(2.7, 3.8, num)], axis=1)
+    return spring_dampers(stiffness, BLOCK_MASS, num_components=2), task.sample_initial_qpos(rng, num)

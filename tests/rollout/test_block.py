@@ -7,16 +7,17 @@ import pytest
 from imogic_jax.rollout import make_rollout, stability_report
 from imogic_jax.tasks import make_task
 from tests.rollout.rollout_helpers import (
+    BLOCK_MASS,
     S_ATOL,
     SD_ATOL,
     V_ATOL,
     assert_free_motion_dissipates,
+    block_contact_set,
     spring_dampers,
     success_agreement,
 )
 
 BATCH = 16
-BLOCK_MASS = 2.04  # kg: the block and the armature of its slide joints
 # The block's centre stays left of x = 0.29 m in free motion: its front face (0.05 m ahead)
 # is then 1 cm short of the walls' front faces at x = 0.35 m.
 FREE_MAX_X = 0.29
@@ -58,12 +59,7 @@ def contact_results(task):
     """Axis-aligned spring-dampers that reach and push into the slot within 1 s; laterally stiff
     ones align and slide in, the others jam at the mouth. Two inactive mixture components: K as
     in the free set, so that one program serves both."""
-    rng = np.random.default_rng(0)
-    stiffness = np.stack(
-        [10 ** rng.uniform(1.5, 2.8, BATCH), 10 ** rng.uniform(2.7, 3.8, BATCH)], axis=1
-    )
-    params = spring_dampers(stiffness, BLOCK_MASS, num_components=2)
-    return run_both(task, params, task.sample_initial_qpos(rng, BATCH))
+    return run_both(task, *block_contact_set(task, np.random.default_rng(0), BATCH))
 
 
 def test_engines_agree_in_free_motion(task, free_results):
