@@ -21,6 +21,7 @@ init_stiffness: 10.0    # mean base stiffness at initialisation (N/m, translatio
 init_damping: null      # null: critically damped for the task's inertia at the start
 init_rotation_stiffness: 4.0   # N m/rad, 6-D tasks
 init_attractors: null   # or K points [[x, y], ...] in the goal frame: the attractors' initial mean
+sharding: auto          # the rollouts over this process's devices: auto (when several), always (also one), never
 stability: hold         # hold: every sampled set passes eq. (6) and the hold certificate; continuous: eq. (6) (the paper)
 hold_margin: 2.0        # the certificate's upper damping bound holds at this multiple of the control period
 passivity: tank         # tank: the passivity layer gates the held wrench; off: the paper's controller

@@ -10,6 +10,7 @@ does not import MJX; building an MJX rollout does.
 """
 
 from imogic_jax.rollout.backends import BACKENDS, resolve_backend
+from imogic_jax.rollout.devices import SHARDING
 from imogic_jax.rollout.engines import RolloutFn, make_rollout, rollout
 from imogic_jax.rollout.step import PASSIVITY_MODES, Layer, StepRecord, control_step
 from imogic_jax.rollout.summary import Rollouts, StabilityReport, stability_report, summarize_records
@@ -17,6 +18,7 @@ from imogic_jax.rollout.summary import Rollouts, StabilityReport, stability_repo
 __all__ = [
     "BACKENDS",
     "PASSIVITY_MODES",
+    "SHARDING",
     "Layer",
     "RolloutFn",
     "Rollouts",

@@ -1,24 +1,73 @@
-"""The mesh the engines shard a batch of rollouts over: this process's devices, one batch axis."""
+"""How the engines split a batch over this process's devices: a 1-D mesh, padded to divide.
+
+`sharding` (the training config's key of that name) chooses:
+- `auto`: split over the local devices when there are several; one device runs the plain program.
+- `always`: split also over a single device (the sharded program on one device: to check that
+  it gives the same numbers as the plain one, at the same speed).
+- `never`: the plain program on the default device, whatever the device count.
+
+A batch that the devices do not divide is padded with copies of its first part, whose results
+are dropped; a batch with fewer parts than devices runs unsplit, with a warning.
+"""
 
 import warnings
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import numpy as np
 
 BATCH_AXIS = "batch"
+SHARDING = ("auto", "always", "never")
 
 
-def batch_mesh(num_parts: int, what: str) -> jax.sharding.Mesh | None:
-    """A 1-D mesh of the local devices to split `num_parts` parts over, or None for one device.
+def check_sharding(sharding: str) -> str:
+    """`sharding` itself if it is one of `SHARDING`; raises ValueError naming the choices."""
+    if sharding not in SHARDING:
+        raise ValueError(f"unknown sharding {sharding!r}; choose one of {SHARDING}")
+    return sharding
 
-    None also (with a warning naming `what`) when the devices do not divide the parts: the
-    engine then runs on one device, as it would on a machine with one.
+
+def batch_mesh(num_parts: int, what: str, sharding: str = "auto") -> jax.sharding.Mesh | None:
+    """A 1-D mesh of the local devices to split `num_parts` parts over, or None: no split.
+
+    None with `sharding=never`, with one device under `auto`, and (with a warning naming `what`)
+    when there are fewer parts than devices.
     """
     devices = jax.local_devices()
-    if len(devices) == 1:
+    if check_sharding(sharding) == "never" or (sharding == "auto" and len(devices) == 1):
         return None
-    if num_parts % len(devices):
-        warnings.warn(f"{what}: {num_parts} do not divide over {len(devices)} devices; running on one",
+    if num_parts < len(devices):
+        warnings.warn(f"{what}: {num_parts} are too few to split over {len(devices)} devices; running on one",
                       stacklevel=3)
         return None
     return jax.sharding.Mesh(np.array(devices), (BATCH_AXIS,))
+
+
+def padded_size(num_parts: int, mesh: jax.sharding.Mesh | None) -> int:
+    """`num_parts` rounded up to a multiple of the mesh's devices (itself without a mesh)."""
+    if mesh is None:
+        return num_parts
+    return -(-num_parts // mesh.size) * mesh.size
+
+
+def split_over(function: Callable[..., Any], mesh: jax.sharding.Mesh | None, *,
+               num_replicated: int = 0) -> Callable[..., Any]:
+    """`function` with the leading axis of its arguments and results split over `mesh`.
+
+    Each device runs `function` on its consecutive rows (`jax.shard_map`): the rows must divide
+    over the devices (`padded_size`), and every result must lead with the batch axis. The last
+    `num_replicated` arguments go whole to every device. Without a mesh, `function` itself.
+    """
+    if mesh is None:
+        return function
+
+    def split(*args):
+        num_split = len(args) - num_replicated
+        in_specs = (jax.P(BATCH_AXIS),) * num_split + (jax.P(),) * num_replicated
+        # No collectives: every device's program is the unsplit one on its rows, so the check of
+        # which values vary over the mesh (which MJX's internal branches do not pass) is off.
+        return jax.shard_map(function, mesh=mesh, in_specs=in_specs, out_specs=jax.P(BATCH_AXIS),
+                             check_vma=False)(*args)
+
+    return split

@@ -9,6 +9,7 @@ import numpy as np
 
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.backends import resolve_backend
+from imogic_jax.rollout.devices import batch_mesh, check_sharding, padded_size
 from imogic_jax.rollout.step import DEFAULT_LAYER, Layer
 from imogic_jax.rollout.summary import Rollouts
 from imogic_jax.tasks.base import Task
@@ -77,10 +78,13 @@ class RolloutFn:
     It checks its inputs, then runs its engine (`MjxRollout`, `NativeRollout` or `WarpRollout`) on them.
     """
 
-    def __init__(self, task: Task, engine: Engine):
+    def __init__(self, task: Task, engine: Engine, num_rollouts: int | None = None, group_size: int = 1):
         self.task = task
         self.engine = engine
-        self.num_rollouts = engine.num_rollouts
+        # The engine may run more rollouts than asked for (padding to divide over the devices):
+        # copies of the first `group_size` rows, whose results are dropped.
+        self.num_rollouts = engine.num_rollouts if num_rollouts is None else num_rollouts
+        self._padding = np.arange(engine.num_rollouts - self.num_rollouts) % group_size
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:
         """Rolls out `params` (leaves (num_rollouts, ...)) from `initial_qpos` (num_rollouts, nq)."""
@@ -89,7 +93,12 @@ class RolloutFn:
             self.task, initial_qpos, num=self.num_rollouts, axis="num_rollouts"
         )
         dtype = jnp.zeros(()).dtype  # JAX's default float: float32 unless x64 is on
-        return self.engine(jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), params), qpos)
+        params = jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype), params)
+        if not self._padding.size:
+            return self.engine(params, qpos)
+        params = jax.tree.map(lambda leaf: jnp.concatenate([leaf, leaf[self._padding]]), params)
+        rollouts = self.engine(params, np.concatenate([qpos, qpos[self._padding]]))
+        return jax.tree.map(lambda leaf: leaf[:self.num_rollouts], rollouts)
 
 
 def make_rollout(
@@ -101,6 +110,7 @@ def make_rollout(
     horizon: int | None = None,
     layer: Layer = DEFAULT_LAYER,
     group_size: int | None = None,
+    sharding: str = "auto",
 ) -> RolloutFn:
     """Builds the rollout function of `task` for a fixed batch size, once per configuration.
 
@@ -126,6 +136,9 @@ def make_rollout(
         engine computes each group with the same compiled step, so a search's rollouts are the
         same bits whatever the number of searches in the batch; MJX and Warp vmap the batch
         whole (on a GPU a loop over searches would cost their throughput) and ignore it.
+      sharding: "auto", "always" or "never" (`imogic_jax.rollout.devices`): whether the batch is
+        split over this process's devices, whole groups to each on the native engine and single
+        rollouts on MJX and Warp, padded with copies of the first group to divide.
     """
     num_rollouts = _positive_int("num_rollouts", num_rollouts)
     group_size = num_rollouts if group_size is None else _positive_int("group_size", group_size)
@@ -139,28 +152,36 @@ def make_rollout(
         _positive_int("horizon", task.timing.horizon if horizon is None else horizon),
         layer,
         group_size,
+        check_sharding(sharding),
     )
 
 
 @functools.lru_cache(maxsize=32)
 def _build(task: Task, backend: str, num_rollouts: int, decimation: int, horizon: int, layer: Layer,
-           group_size: int):
+           group_size: int, sharding: str):
+    # The unit split over devices: a search's group on the native engine (its numbers then do
+    # not depend on the device count), a single rollout on MJX and Warp.
+    unit = group_size if backend == "native" else 1
+    mesh = batch_mesh(num_rollouts // unit, f"the {backend} engine's {'groups of ' if unit > 1 else ''}rollouts",
+                      sharding)
+    padded = padded_size(num_rollouts // unit, mesh) * unit
+    common: dict[str, Any] = {"num_rollouts": padded, "horizon": horizon, "decimation": decimation, "layer": layer,
+                              "mesh": mesh}
     # Each engine's module is imported only when it is built: MJX is slow to import.
     engine: Engine
     if backend == "mjx":
         from imogic_jax.rollout.mjx_engine import MjxRollout
 
-        engine = MjxRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation, layer=layer)
+        engine = MjxRollout(task, **common)
     elif backend == "warp":
         from imogic_jax.rollout.warp_engine import WarpRollout
 
-        engine = WarpRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation, layer=layer)
+        engine = WarpRollout(task, **common)
     else:
         from imogic_jax.rollout.native_engine import NativeRollout
 
-        engine = NativeRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation,
-                               layer=layer, group_size=group_size)
-    return RolloutFn(task, engine)
+        engine = NativeRollout(task, **common, group_size=group_size)
+    return RolloutFn(task, engine, num_rollouts, unit)
 
 
 def _repeat(leaf, repeats: int):

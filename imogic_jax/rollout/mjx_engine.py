@@ -19,7 +19,7 @@ import mujoco
 from jax import lax
 
 from imogic_jax.policy import IMogicParams
-from imogic_jax.rollout.devices import BATCH_AXIS, batch_mesh
+from imogic_jax.rollout.devices import split_over
 from imogic_jax.rollout.step import Layer, StepRecord, control_step, initial_tank
 from imogic_jax.rollout.summary import Rollouts, summarize_records
 from imogic_jax.tasks.base import Readings, Task
@@ -82,9 +82,14 @@ def readings_from_mjx(model: mjx.Model, data: mjx.Data, site_id: int, body_id: i
 
 
 class MjxRollout:
-    """Rollouts of `task` for a fixed batch size on MJX; call with validated inputs."""
+    """Rollouts of `task` for a fixed batch size on MJX; call with validated inputs.
 
-    def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int, layer: Layer):
+    `mesh` (`devices.batch_mesh`, dividing the batch): each of its devices computes its share of
+    the rollouts; None: one program on the default device.
+    """
+
+    def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int, layer: Layer,
+                 mesh: jax.sharding.Mesh | None = None):
         self.num_rollouts = num_rollouts
         model = mjx.put_model(solver_model(task.model, task.mjx_solver))
         template = mjx.make_data(model)
@@ -125,12 +130,7 @@ class MjxRollout:
         def batch(params: IMogicParams, initial_qpos: jax.Array) -> Rollouts:
             return summarize_records(jax.vmap(one)(params, initial_qpos), decimation=decimation)
 
-        mesh = batch_mesh(num_rollouts, "MJX's rollouts")
-        if mesh is None:
-            self.compiled = jax.jit(batch)
-        else:  # the batch split over the devices; each computes its rollouts
-            rows = jax.sharding.NamedSharding(mesh, jax.P(BATCH_AXIS))
-            self.compiled = jax.jit(batch, in_shardings=(rows, rows), out_shardings=rows)
+        self.compiled = jax.jit(split_over(batch, mesh))
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:
         """Rolls out `params` (JAX's default float) from `initial_qpos` (num_rollouts, nq)."""

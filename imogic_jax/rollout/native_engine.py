@@ -35,7 +35,7 @@ import mujoco.batch
 import numpy as np
 
 from imogic_jax.policy import IMogicParams
-from imogic_jax.rollout.devices import BATCH_AXIS, batch_mesh
+from imogic_jax.rollout.devices import split_over
 from imogic_jax.rollout.packing import Packing
 from imogic_jax.rollout.readings import FIELDS, FieldReader
 from imogic_jax.rollout.step import Layer, batched_control_step, initial_tank
@@ -58,21 +58,6 @@ def by_group(function, batched, group_size: int):
     return jax.tree.map(lambda leaf: leaf.reshape(num_rows, *leaf.shape[2:]), jax.lax.map(function, grouped))
 
 
-def _over_devices(step, num_groups: int):
-    """`step` with its batch axis sharded over this process's devices, whole groups to each.
-
-    With one device, or a number of groups the devices do not divide (then with a warning), the
-    step as it is. Each device runs the same per-group program, so the numbers do not depend on
-    the device count either.
-    """
-    mesh = batch_mesh(num_groups, "the native engine's groups of rollouts")
-    if mesh is None:
-        return step
-    batch = jax.P(BATCH_AXIS)
-    return jax.shard_map(step, mesh=mesh, in_specs=(batch, batch, batch, batch, jax.P()),
-                         out_specs=(batch, batch, batch))
-
-
 class NativeRollout:
     """Rollouts of `task` for a fixed batch size on `mujoco.batch`; call with validated inputs.
 
@@ -81,13 +66,16 @@ class NativeRollout:
     of searches in the batch (XLA's CPU code for a fused step depends on the batch size, and a
     last-bit difference grows over a training run). On this CPU the loop over groups costs no more
     than one step over the whole batch (BENCHMARKS.md). None: the whole batch is one group.
+    `mesh` (`devices.batch_mesh`, dividing the groups): the jitted step split over its devices,
+    whole groups to each, each device running the same per-group program (so the numbers do not
+    depend on the device count either); None: one program.
 
     Holds its Batch between calls (each call resets it), so one instance must not be called
     from several threads at once.
     """
 
     def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int, layer: Layer,
-                 group_size: int | None = None):
+                 group_size: int | None = None, mesh: jax.sharding.Mesh | None = None):
         group_size = num_rollouts if group_size is None else group_size
         if num_rollouts % group_size:
             raise ValueError(f"group_size {group_size} does not divide num_rollouts {num_rollouts}")
@@ -161,7 +149,7 @@ class NativeRollout:
 
         self._build_layouts = layouts
         self._packings: dict[tuple[int, ...], tuple[Packing, Packing]] = {}
-        self._compiled_step = jax.jit(_over_devices(step, num_rollouts // group_size), donate_argnums=(2, 3))
+        self._compiled_step = jax.jit(split_over(step, mesh, num_replicated=1), donate_argnums=(2, 3))
         self._start = jax.jit(start)
         self._summary = jax.jit(summary)
 

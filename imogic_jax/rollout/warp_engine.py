@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from imogic_jax.policy import IMogicParams
+from imogic_jax.rollout.devices import split_over
 from imogic_jax.rollout.mjx_engine import mjx, solver_model
 from imogic_jax.rollout.readings import FIELDS, FieldReader
 from imogic_jax.rollout.step import Layer, batched_control_step, initial_tank
@@ -41,8 +42,8 @@ def warp_available() -> str | None:
 
 
 class _Usage(NamedTuple):
-    contacts: jax.Array  # ()  the most contacts of the whole batch at any step
-    rows: jax.Array  # ()      the most constraint rows of any world at any step
+    contacts: jax.Array  # (B,)  the most contacts of the world's device at any step (one count for all its worlds)
+    rows: jax.Array  # (B,)      the most constraint rows of the world at any step
 
 
 def _fields(data: mjx.Data) -> dict[str, jax.Array]:
@@ -50,15 +51,21 @@ def _fields(data: mjx.Data) -> dict[str, jax.Array]:
 
 
 class WarpRollout:
-    """Rollouts of `task` for a fixed batch size on MuJoCo Warp; call with validated inputs."""
+    """Rollouts of `task` for a fixed batch size on MuJoCo Warp; call with validated inputs.
 
-    def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int, layer: Layer):
+    `mesh` (`devices.batch_mesh`, dividing the batch): each of its devices simulates its share of
+    the worlds, with its own contact allocation; None: one program on the default device.
+    """
+
+    def __init__(self, task: Task, *, num_rollouts: int, horizon: int, decimation: int, layer: Layer,
+                 mesh: jax.sharding.Mesh | None = None):
         reason = warp_available()
         if reason is not None:
             raise RuntimeError(f"backend=warp is not available: {reason}")
         self.num_rollouts = num_rollouts
+        worlds = num_rollouts if mesh is None else num_rollouts // mesh.size  # per device
         contacts, rows = task.warp_capacity["contacts"], task.warp_capacity["rows"]
-        self._capacity = (num_rollouts * contacts, rows)
+        self._capacity = (worlds * contacts, rows)
         mj_model = solver_model(task.model, task.mjx_solver)
         model = mjx.put_model(mj_model, impl="warp")
         # Warp prints a warning from its kernels whenever a solver iteration cap is reached; the
@@ -67,7 +74,7 @@ class WarpRollout:
 
         quiet = OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
         model = model.tree_replace({"opt._impl.warn_overflow": int(quiet)})
-        template = mjx.make_data(mj_model, impl="warp", naconmax=num_rollouts * contacts, njmax=rows)
+        template = mjx.make_data(mj_model, impl="warp", naconmax=worlds * contacts, njmax=rows)
         num_substeps = task.timing.num_substeps
         read = FieldReader(task.model, task.site_id, task.body_id)
         step = jax.vmap(mjx.step, in_axes=(None, 0))
@@ -77,7 +84,8 @@ class WarpRollout:
             return forward(model, lax.fori_loop(0, num_substeps, lambda _, d: step(model, d), data))
 
         def usage(data: mjx.Data) -> _Usage:
-            return _Usage(jnp.max(data._impl.nacon), jnp.max(data._impl.nefc))
+            rows = data._impl.nefc.reshape(-1)
+            return _Usage(jnp.broadcast_to(jnp.max(data._impl.nacon), rows.shape), rows)
 
         def batch(params: IMogicParams, initial_qpos: jax.Array) -> tuple[Rollouts, _Usage]:
             start = forward(model, jax.vmap(lambda q: template.replace(qpos=q))(initial_qpos))
@@ -102,15 +110,15 @@ class WarpRollout:
 
             readings = read(_fields(start), jnp)
             tank = jax.vmap(lambda r: initial_tank(task, r))(readings)
-            wrench = jnp.zeros((num_rollouts, task.dim), initial_qpos.dtype)
-            alive = jnp.ones(num_rollouts, bool)
+            wrench = jnp.zeros((initial_qpos.shape[0], task.dim), initial_qpos.dtype)
+            alive = jnp.ones(initial_qpos.shape[0], bool)
             steps = jnp.arange(horizon + 1)
             carry = (start, wrench, tank, alive, usage(start))
             (*_, most), records = lax.scan(control, carry, (steps == 0, steps == horizon))
             records = jax.tree.map(lambda leaf: jnp.swapaxes(leaf, 0, 1), records)  # (B, T + 1, ...)
             return summarize_records(records, decimation=decimation), most
 
-        self.compiled = jax.jit(batch)
+        self.compiled = jax.jit(split_over(batch, mesh))
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:
         """Rolls out `params` (float32) from `initial_qpos` (num_rollouts, nq).
@@ -119,10 +127,10 @@ class WarpRollout:
             WarpCapacityError: some step needed more contacts or constraint rows than allocated.
         """
         rollouts, most = self.compiled(params, jnp.asarray(initial_qpos, params.base_stiffness.dtype))
-        contacts, rows = int(most.contacts), int(most.rows)
+        contacts, rows = int(jnp.max(most.contacts)), int(jnp.max(most.rows))
         if contacts >= self._capacity[0] or rows >= self._capacity[1]:
             raise WarpCapacityError(
                 f"MuJoCo Warp reached its allocation: {contacts} contacts of {self._capacity[0]} for the "
-                f"batch, {rows} constraint rows of {self._capacity[1]} per world; raise the task's "
+                f"worlds of a device, {rows} constraint rows of {self._capacity[1]} per world; raise the task's "
                 "warp_capacity (contacts and rows per world)")
         return rollouts

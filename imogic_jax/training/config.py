@@ -15,6 +15,7 @@ from imogic_jax.executor.config import RobotConfig
 from imogic_jax.executor.safety import Limits
 from imogic_jax.initialization import HOLD_MARGIN, INITS
 from imogic_jax.rollout.backends import BACKENDS
+from imogic_jax.rollout.devices import SHARDING
 from imogic_jax.rollout.step import DEFAULT_TANK_CAPACITY, PASSIVITY_MODES
 from imogic_jax.tasks import TASK_NAMES, task_options
 from imogic_jax.training.distributed import DistributedConfig
@@ -79,6 +80,7 @@ class TrainConfig:
     init_rotation_stiffness: float = 4.0  # N m/rad, 6-D tasks only (the authors' value)
     init_attractors: tuple[tuple[float, ...], ...] | None = None  # K points (goal frame): attractor mean
     backend: str = "auto"
+    sharding: str = "auto"  # the rollout batch over this process's devices (imogic_jax.rollout.devices)
     stability: str = "hold"  # hold: eq. (6) and the hold certificate (imogic_jax.hold); continuous: eq. (6)
     hold_margin: float = HOLD_MARGIN  # the certificate's upper damping bound at this multiple of the period
     passivity: str = "tank"  # tank: the passivity layer's gate on the held wrench; off: the paper's
@@ -136,6 +138,7 @@ class TrainConfig:
                      and all(is_number(x) for p in points for x in p), "init_attractors", points,
                      f"null, or K = {self.K} points of D finite coordinates each (goal frame)")
         _require(self.backend in TRAIN_BACKENDS, "backend", self.backend, f"one of {TRAIN_BACKENDS}")
+        _require(self.sharding in SHARDING, "sharding", self.sharding, f"one of {SHARDING}")
         _require((self.robot is not None and self.limits is not None) == (self.backend == "robot"), "robot",
                  self.robot, "a robot and limits with backend=robot, none otherwise")
         if self.backend == "robot":  # every rollout on a robot is certified for the hold and behind the layer

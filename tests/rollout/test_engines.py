@@ -188,15 +188,18 @@ def test_native_engine_flags_a_simulation_that_mujoco_resets(point_mass_task, co
     np.testing.assert_array_equal(batch.bind("qvel")[5], 0.0)  # reset, not non-finite
 
 
-def test_a_batch_whose_groups_do_not_divide_over_the_devices_falls_back_with_a_warning(monkeypatch):
+def test_the_device_mesh_pads_a_batch_splits_only_what_it_can_and_refuses_unknown_settings(monkeypatch):
     import jax
 
-    from imogic_jax.rollout import native_engine
-
-    def step(*args):
-        return args
+    from imogic_jax.rollout import devices
 
     device = jax.local_devices()[0]
+    assert devices.batch_mesh(3, "rollouts") is None  # one device under auto: the plain program
+    assert devices.batch_mesh(3, "rollouts", "always").size == 1
+    with pytest.raises(ValueError, match="unknown sharding 'sometimes'; choose one of"):
+        devices.batch_mesh(3, "rollouts", "sometimes")
     monkeypatch.setattr(jax, "local_devices", lambda: [device, device])
-    with pytest.warns(UserWarning, match="groups of rollouts: 3 do not divide over 2 devices; running on one"):
-        assert native_engine._over_devices(step, 3) is step
+    assert devices.batch_mesh(3, "rollouts", "never") is None
+    with pytest.warns(UserWarning, match="groups: 1 are too few to split over 2 devices; running on one"):
+        assert devices.batch_mesh(1, "groups") is None
+    assert [devices.padded_size(n, devices.batch_mesh(n, "rollouts")) for n in (2, 3, 5)] == [2, 4, 6]

@@ -81,7 +81,7 @@ def test_warp_raises_when_contacts_overflow_its_allocation(block, contact_inputs
     cramped = copy.copy(block)
     cramped.warp_capacity = MappingProxyType({"contacts": 1, "rows": 64})
     params, initial_qpos = jax.tree.map(lambda leaf: leaf[:4], contact_inputs)
-    with pytest.raises(WarpCapacityError, match=r"contacts of 4 for the batch.*warp_capacity"):
+    with pytest.raises(WarpCapacityError, match=r"contacts of 4 for the worlds of a device.*warp_capacity"):
         run(cramped, "warp", params, initial_qpos, layer=Layer(gate=False))
 
 
