@@ -24,7 +24,8 @@ without the passivity layer, the way a user would write the loop), and batch siz
 
 `--solver` runs MJX and MuJoCo Warp under other constraint-solver settings (`SOLVERS`: `task` is what training
 uses, `Task.mjx_solver` over the MJCF's; `project` the MJCF's alone; `fast` cuts Newton's
-iterations and line search and uses pyramidal cones). The native engine always runs the MJCF's. The policies: half
+iterations and line search and uses pyramidal cones; `half` and `quarter` cut them to 10 / 25 and
+5 / 12 and keep the MJCF's cone). The native engine always runs the MJCF's. The policies: half
 of each batch from the task's initial search distribution (the first iteration's population of a
 training run with the task's settings, certified for the hold), half cycling through the learned
 policies of a training run (`--policies`; by default the test fixtures' block Task 2 and peg
@@ -69,8 +70,9 @@ from imogic_jax.training.records import device_description, versions
 ENGINES = tuple(name for name in BACKENDS if name != "auto")
 BASELINES = ("mj_step", "batch")
 # MJX's constraint-solver settings: the task's (`Task.mjx_solver`, what training uses), the MJCF's
-# alone, and a cut to 4 Newton and 8 line-search iterations with pyramidal cones.
-SOLVERS = {"task": None, "project": {}, "fast": {"iterations": 4, "ls_iterations": 8, "cone": "pyramidal"}}
+# alone, a cut to 4 Newton and 8 line-search iterations with pyramidal cones, and two cuts that keep the cone.
+SOLVERS = {"task": None, "project": {}, "fast": {"iterations": 4, "ls_iterations": 8, "cone": "pyramidal"},
+           "half": {"iterations": 10, "ls_iterations": 25}, "quarter": {"iterations": 5, "ls_iterations": 12}}
 BASELINE_MAX_BATCH = 1024  # a per-simulation Python loop: minutes per point beyond this
 MJX_CPU_MAX_BATCH = 64  # MJX on a CPU runs some 5e3 physics steps/s
 WARP_CPU_MAX_BATCH = 8  # MuJoCo Warp's CPU kernels run some 1e3 physics steps/s

@@ -76,6 +76,11 @@ class SearchConfig:
             certified; "continuous": eq. (6) only, the paper's sampler.
         max_draw_rounds: the rejection's cap: after this many rounds of draws without a
             certified set for every member, `ask` marks the state exhausted (the trainer stops).
+        rounds_per_step: how many rounds of the rejection `ask` draws and checks at once (one
+            vmapped step of its loop). Speed only: the population and the draws are the same
+            for every value. On a GPU, where a round is one short launch over the batch, several
+            save most of the loop's steps; on a CPU each round costs its work, and one avoids
+            drawing rounds that are not needed.
     """
 
     num_components: int
@@ -85,6 +90,7 @@ class SearchConfig:
     block_diagonal: bool = False
     stability: str = "hold"
     max_draw_rounds: int = 1000
+    rounds_per_step: int = 1
 
     def __post_init__(self):
         require(
@@ -109,6 +115,8 @@ class SearchConfig:
                 f"one of {STABILITY_MODES}")
         require(is_int(self.max_draw_rounds) and self.max_draw_rounds >= 1, "SearchConfig.max_draw_rounds",
                 self.max_draw_rounds, "an integer >= 1")
+        require(is_int(self.rounds_per_step) and self.rounds_per_step >= 1, "SearchConfig.rounds_per_step",
+                self.rounds_per_step, "an integer >= 1")
 
     @property
     def num_blocks(self) -> int:
@@ -514,13 +522,23 @@ def ask(
         return first, state._replace(draws=jnp.asarray(num, jnp.int32), exhausted=jnp.asarray(False))
     spec = _hold_spec(params)
     certified = jax.vmap(lambda member: certificate(member, spec).certified)
+    members = jnp.arange(num)
 
     def redraw(carry):
+        # Rounds r .. r + M - 1 at once (M = rounds_per_step); a member not yet accepted takes
+        # the first of them whose draw is certified, as M single rounds in turn would.
         round_, population, accepted, draws = carry
-        candidates = _draw(jax.random.fold_in(key, round_), state)
-        take = ~accepted & certified(candidates)
-        population = jax.tree.map(lambda new, old: jnp.where(_rows(take, new), new, old), candidates, population)
-        return round_ + 1, population, accepted | take, draws + jnp.sum(~accepted)
+        rounds = round_ + jnp.arange(config.rounds_per_step)
+        candidates = jax.vmap(lambda r: _draw(jax.random.fold_in(key, r), state))(rounds)  # leaves (M, N_s, ...)
+        passes = jax.vmap(certified)(candidates) & (rounds < config.max_draw_rounds)[:, None]  # (M, N_s)
+        first = jnp.argmax(passes, axis=0)  # (N_s,) the first certified round of each member
+        take = ~accepted & jnp.any(passes, axis=0)
+        chosen = jax.tree.map(lambda leaf: leaf[first, members], candidates)
+        population = jax.tree.map(lambda new, old: jnp.where(_rows(take, new), new, old), chosen, population)
+        # Each member still drawing drew once per round up to its acceptance (or every valid round).
+        valid = jnp.sum(rounds < config.max_draw_rounds)
+        drawn = jnp.where(accepted, 0, jnp.where(take, first + 1, valid))
+        return round_ + config.rounds_per_step, population, accepted | take, draws + jnp.sum(drawn)
 
     def unfinished(carry):
         round_, _, accepted, _ = carry

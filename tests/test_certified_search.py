@@ -151,3 +151,22 @@ def test_the_mean_safeguard_keeps_the_mean_certified():
     assert bool(hold.certificate(search.mean_params(guarded), SPEC).certified)
     # Only the means moved part of the way; the dofs follow eq. (7b) as without the safeguard.
     np.testing.assert_array_equal(guarded.stiffness.dof, unguarded.stiffness.dof)
+
+
+@pytest.mark.parametrize("max_draw_rounds", [7, 1000])
+def test_drawing_several_rounds_at_once_gives_the_same_population_and_counts(max_draw_rounds):
+    """rounds_per_step is speed only: the same members, draws and cap, also when the cap (7)
+    falls inside a step of 4 rounds."""
+    def sample(rounds_per_step):
+        config = search.SearchConfig(num_components=1, dim=2, num_samples=40, max_draw_rounds=max_draw_rounds,
+                                     rounds_per_step=rounds_per_step)
+        # A distribution about a third of whose draws are certified, so members need several rounds.
+        state = block_state(config, stiffness=3000.0, damping=20.0)
+        return ask(jax.random.key(2), state, PARAMS)
+
+    (one, one_state), (four, four_state) = sample(1), sample(4)
+    assert int(one_state.draws) > 2 * 40
+    for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(four), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(one_state.draws) == int(four_state.draws)
+    assert bool(one_state.exhausted) == bool(four_state.exhausted)

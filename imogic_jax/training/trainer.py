@@ -23,7 +23,7 @@ import numpy as np
 from imogic_jax import hold, policy, search
 from imogic_jax.deployment import CheckpointError, certify, params_to_json, task_hold_record
 from imogic_jax.initialization import hold_spec, initial_search_state
-from imogic_jax.rollout import Layer, RolloutFn, Rollouts, make_rollout, stability_report
+from imogic_jax.rollout import Layer, RolloutFn, Rollouts, make_rollout
 from imogic_jax.tasks import Task, make_task
 from imogic_jax.training import artifacts, distributed
 from imogic_jax.training.checkpoint import Checkpointer
@@ -38,12 +38,17 @@ ENERGY_RISE_TOLERANCE = 1e-3
 # Keys of the configuration that a resumed run may change; any other must match the checkpoint's.
 RESUMABLE_CHANGES = frozenset(  # (not stability, passivity, ...: they change the algorithm)
     {"iterations", "resume", "video", "figures", "checkpoints_to_keep", "checkpoint_every", "deploy",
-     "num_random_starts"}
+     "num_random_starts", "sharding"}
 )
 
 
 class SamplingExhaustedError(RuntimeError):
     """The certified sampler hit its cap: the search's mass is almost all outside the certificate."""
+
+
+# Rounds of the certified sampler drawn at once on an accelerator, where a round is a short
+# launch over the batch and the loop's steps, not the work, cost the time (one on a CPU).
+ACCELERATOR_ROUNDS_PER_STEP = 16
 
 
 def search_config(config: TrainConfig, task: Task) -> search.SearchConfig:
@@ -56,6 +61,7 @@ def search_config(config: TrainConfig, task: Task) -> search.SearchConfig:
         block_diagonal=task.dim == 6,
         stability=config.stability,
         max_draw_rounds=config.search_algo.max_draw_rounds,
+        rounds_per_step=1 if jax.default_backend() == "cpu" else ACCELERATOR_ROUNDS_PER_STEP,
     )
 
 
@@ -126,16 +132,35 @@ def _count_or_none(value: Any) -> int | None:
     return None if value < 0 else int(value)
 
 
-def _passivity_record(rollouts: Rollouts) -> dict[str, Any]:
-    """The passivity layer's record of one seed's rollouts (`Rollouts`; diverged ones left out)."""
+def _per_seed_figures(rollouts: Rollouts) -> dict[str, np.ndarray]:
+    """Each seed's figures of its rollouts (NumPy leaves (num_seeds, N_s, ...)), diverged ones left out.
+
+    Returns (num_seeds,) arrays (distance_max: (num_seeds, N_s)); a figure over no rollout is
+    +-inf or NaN, which the records write as null. Vectorised over the seeds: at a thousand
+    seeds a loop over them cost more than the rest of an iteration on a GPU.
+    """
     kept = ~rollouts.diverged
-    initial = np.abs(rollouts.lyapunov[kept, 0])
-    output = rollouts.energy_output[kept] / np.where(initial > 0, initial, 1.0)
+    initial = np.abs(rollouts.lyapunov[..., 0])
+
+    def largest(values, empty=-np.inf):
+        return np.max(np.where(kept, values, empty), axis=1, initial=empty)
+
+    num_kept = np.sum(kept, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gate_fraction = np.sum(np.where(kept, rollouts.gate_fraction, 0.0), axis=1) / num_kept
     return {
-        "energy_output_max": _json_number(np.max(output, initial=-np.inf)),  # / V_0, over rollouts
-        "tank_min": _json_number(np.min(rollouts.tank_min[kept], initial=np.inf)),  # / V_0
-        "gate_fraction": _json_number(np.mean(rollouts.gate_fraction[kept])) if kept.any() else None,
-        "wrench_change_max": _json_number(np.max(rollouts.wrench_change_max[kept], initial=-np.inf)),
+        "success_rate": np.mean(rollouts.success, axis=1),
+        # The passivity layer's record: the energy the controller put out and the lowest tank, / V_0.
+        "energy_output_max": largest(rollouts.energy_output / np.where(initial > 0, initial, 1.0)),
+        "tank_min": -largest(-rollouts.tank_min),
+        "gate_fraction": np.where(num_kept > 0, gate_fraction, np.nan),
+        "wrench_change_max": largest(rollouts.wrench_change_max),
+        "energy_increase_max": largest(rollouts.energy_increase_max, empty=0.0),
+        # Energy rises: V above V_0 by more than the tolerance (integration error alone).
+        "energy_rises": np.sum(kept & (rollouts.energy_increase_max > ENERGY_RISE_TOLERANCE * initial), axis=1),
+        "diverged": np.sum(rollouts.diverged, axis=1),
+        # Per rollout, the farthest the controlled point got from the goal (m): Fig. 8a.
+        "distance_max": np.max(np.linalg.norm(rollouts.s[..., :3], axis=-1), axis=2),
     }
 
 
@@ -206,7 +231,7 @@ class Trainer:
         # One group per search: on the native engine a search's rollouts are then the same bits
         # whether it runs alone or with others (seed invariance).
         return make_rollout(self.task, backend=config.backend, num_rollouts=self.num_local * config.num_samples,
-                            layer=self.layer, group_size=config.num_samples)
+                            layer=self.layer, group_size=config.num_samples, sharding=config.sharding)
 
     def close(self) -> None:
         """Closes the checkpointer and, on a robot, ends the session (STOP)."""
@@ -341,21 +366,17 @@ class Trainer:
     def iteration_records(self, metrics: dict[str, Any], rollouts: Rollouts, iteration: int, wall_s: float
                 ) -> list[dict[str, Any]]:
         """One metrics.jsonl record per seed for iteration `iteration` (1-based: completed)."""
-        per_seed = _split_seeds(rollouts, self.num_seeds)
+        # One transfer of the whole batch, then NumPy over every seed at once.
+        figures = _per_seed_figures(_split_seeds(jax.device_get(rollouts), self.num_seeds))
         records = []
         for index, seed in enumerate(self.config.seeds):
-            seed_rollouts = jax.tree.map(lambda leaf, i=index: np.asarray(leaf[i]), per_seed)
-            report = stability_report(
-                seed_rollouts, tolerance=ENERGY_RISE_TOLERANCE * np.abs(seed_rollouts.lyapunov[:, 0])
-            )
-            increase = seed_rollouts.energy_increase_max[~seed_rollouts.diverged]
             records.append({
                 "iteration": iteration,
                 "seed": seed,
                 "rollouts": iteration * self.config.num_samples,
                 "return_mean": _json_number(metrics["return_mean"][index]),
                 "return_elite": _json_number(metrics["return_elite"][index]),
-                "success_rate": float(np.mean(seed_rollouts.success)),
+                "success_rate": float(figures["success_rate"][index]),
                 "dof": {name: float(value[index]) for name, value in metrics["dof"].items()},
                 "entropy": {name: float(value[index]) for name, value in metrics["entropy"].items()},
                 "attractor_std": float(metrics["attractor_std"][index]),
@@ -366,15 +387,12 @@ class Trainer:
                 "certificate_violations": _count_or_none(metrics["certificate_violations"][index]),
                 "acceptance_rate": float(metrics["acceptance_rate"][index]),
                 "mean_step": float(metrics["mean_step"][index]),
-                **_passivity_record(seed_rollouts),
-                "energy_increase_max": float(np.max(increase, initial=0.0)),
-                "energy_rises": report.num_energy_increase,
-                "diverged": report.num_diverged,
-                # Per rollout, the farthest the controlled point got from the goal (m): Fig. 8a.
-                "distance_max": [
-                    _json_number(value)
-                    for value in np.max(np.linalg.norm(seed_rollouts.s[..., :3], axis=-1), axis=1)
-                ],
+                **{name: _json_number(figures[name][index])
+                   for name in ("energy_output_max", "tank_min", "gate_fraction", "wrench_change_max")},
+                "energy_increase_max": float(figures["energy_increase_max"][index]),
+                "energy_rises": int(figures["energy_rises"][index]),
+                "diverged": int(figures["diverged"][index]),
+                "distance_max": [_json_number(value) for value in figures["distance_max"][index]],
                 "update_skipped": bool(metrics["update_skipped"][index]),
                 "wall_s": wall_s,
             })

@@ -1,0 +1,155 @@
+"""Sweep scale: many independent paper-scale searches in one program, timed whole and by phase.
+
+    python -m benchmarks.sweep_scale --num-seeds 64 --out results/sweep            # this CPU
+    python -m benchmarks.sweep_scale --backend warp --num-seeds 64 1024 --out results/sweep_gpu
+
+For each `--num-seeds` N (block Task 2 by default: N searches of 15 rollouts each, 15 N rollouts an
+iteration):
+
+- **the whole training**: `python -m experiments.train task=... num_seeds=N iterations=50
+  video=false figures=false` in its own process, its process wall time (start-up, compilation
+  and the final evaluation included), the training loop's time (`summary.json`), the first
+  iteration and the median of the others (`wall_s` of metrics.jsonl);
+- **by phase** (in this process, `--phase-iterations` iterations after one that compiles,
+  medians): the certified sampler (`ask`), the guards that re-check every sampled set (eq. (6)
+  and the hold certificate), the rollouts, the update (`tell`) and the host's records
+  (`Trainer.iteration_records`: the per-seed metrics lines), each with `block_until_ready`.
+
+Writes `sweep.json` (with the device and versions) and `sweep.md` to `--out`.
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from imogic_jax.cli.train import compose_config
+from imogic_jax.runtime import configure_runtime
+from imogic_jax.tasks import TASK_NAMES
+from imogic_jax.training.records import device_description, versions
+from imogic_jax.training.trainer import Trainer, _merge_seeds
+
+PHASES = ("ask", "guards", "rollouts", "tell", "records")
+
+
+def whole_training(task: str, backend: str, num_seeds: int, iterations: int) -> dict[str, Any]:
+    """One full training run in its own process."""
+    with tempfile.TemporaryDirectory() as directory:
+        run_dir = Path(directory) / "run"
+        command = [sys.executable, "-m", "experiments.train", f"task={task}", f"backend={backend}",
+                   f"num_seeds={num_seeds}", f"iterations={iterations}", "video=false", "figures=false",
+                   f"hydra.run.dir={run_dir}"]
+        started = time.perf_counter()
+        result = subprocess.run(command, capture_output=True, text=True)
+        process_s = time.perf_counter() - started
+        if result.returncode:
+            raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-3000:]}")
+        summary = json.loads((run_dir / "summary.json").read_text())
+        walls: dict[int, float] = {}
+        for line in (run_dir / "metrics.jsonl").read_text().splitlines():
+            record = json.loads(line)
+            walls[record["iteration"]] = record["wall_s"]
+    later = [walls[i] for i in sorted(walls)[1:]]
+    return {"process_wall_s": process_s, "training_wall_s": summary["training_wall_s"],
+            "first_iteration_s": walls[min(walls)], "iteration_s": statistics.median(later) if later else None}
+
+
+def _timed(call: Callable[[], Any]) -> tuple[float, Any]:
+    started = time.perf_counter()
+    result = jax.block_until_ready(call())
+    return time.perf_counter() - started, result
+
+
+def by_phase(task: str, backend: str, num_seeds: int, iterations: int) -> dict[str, float]:
+    """Median seconds of each phase of an iteration, after a first iteration that compiles."""
+    config = compose_config(f"task={task}", f"backend={backend}", f"num_seeds={num_seeds}", "video=false",
+                            "figures=false")
+    times: dict[str, list[float]] = {phase: [] for phase in PHASES}
+    with tempfile.TemporaryDirectory() as directory:
+        trainer = Trainer(config, Path(directory), log=lambda _line: None)
+        try:
+            state = trainer.fresh_state()
+            for iteration in range(iterations + 1):
+                spent: dict[str, float] = {}
+                spent["ask"], (population, state) = _timed(
+                    lambda s=state, i=iteration: trainer._ask(trainer.iteration_keys(i), s, trainer.search_params))
+                flat = _merge_seeds(population)
+                guards = [trainer._stable] + ([] if trainer._certified is None else [trainer._certified])
+                spent["guards"], _ = _timed(lambda f=flat, g=guards: [np.asarray(guard(f)) for guard in g])
+                spent["rollouts"], rollouts = _timed(lambda f=flat: trainer.engine(f, trainer.initial_qpos))
+                returns = rollouts.total_return.reshape(trainer.num_local, -1)
+                spent["tell"], (state, metrics) = _timed(
+                    lambda p=population, r=returns, s=state: trainer._tell(p, r, s, trainer.search_params))
+                metrics = {**jax.device_get(metrics), "stability_violations": np.zeros(num_seeds, int),
+                           "certificate_violations": np.zeros(num_seeds, int)}
+                spent["records"], _ = _timed(lambda m=metrics, r=rollouts, i=iteration:
+                                             [json.dumps(x) for x in trainer.iteration_records(m, r, i + 1, 0.0)])
+                if iteration:  # the first compiles
+                    for phase, seconds in spent.items():
+                        times[phase].append(seconds)
+        finally:
+            trainer.close()
+    return {phase: statistics.median(values) for phase, values in times.items()}
+
+
+def markdown(document: dict[str, Any]) -> str:
+    lines = [f"Device: {document['device']}; task {document['task']}, backend {document['backend']}", "",
+             "| searches | rollouts an iteration | process wall [s] | training loop [s] | first iteration [s] | "
+             "iteration [s] | " + " | ".join(f"{phase} [s]" for phase in PHASES) + " |",
+             "|---" * (6 + len(PHASES)) + "|"]
+    for row in document["rows"]:
+        whole, phases = row.get("whole") or {}, row.get("phases") or {}
+
+        def cell(value):
+            return "-" if value is None else f"{value:.3g}"
+
+        lines.append(f"| {row['num_seeds']} | {row['num_seeds'] * 15} | {cell(whole.get('process_wall_s'))} | "
+                     f"{cell(whole.get('training_wall_s'))} | {cell(whole.get('first_iteration_s'))} | "
+                     f"{cell(whole.get('iteration_s'))} | " + " | ".join(cell(phases.get(p)) for p in PHASES) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", choices=TASK_NAMES, default="block_task2")
+    parser.add_argument("--backend", choices=("native", "mjx", "warp"), default="native")
+    parser.add_argument("--num-seeds", nargs="+", type=int, default=[64])
+    parser.add_argument("--iterations", type=int, default=50, help="of the whole training")
+    parser.add_argument("--phase-iterations", type=int, default=3)
+    parser.add_argument("--no-whole", dest="whole", action="store_false", help="only the phases")
+    parser.add_argument("--out", type=Path, default=Path("results/sweep"))
+    args = parser.parse_args(argv)
+    if min(*args.num_seeds, args.iterations, args.phase_iterations) < 1:
+        parser.error("--num-seeds, --iterations and --phase-iterations must be integers >= 1")
+    configure_runtime()
+    device = f"{device_description()}, {os.cpu_count()} CPU cores"
+    print(f"device: {device}; versions: {versions()}", flush=True)
+    document = {"device": device, "versions": versions(), "date": time.strftime("%Y-%m-%d"), "task": args.task,
+                "backend": args.backend, "rows": []}
+    args.out.mkdir(parents=True, exist_ok=True)
+    for num_seeds in args.num_seeds:
+        row: dict[str, Any] = {"num_seeds": num_seeds,
+                               "phases": by_phase(args.task, args.backend, num_seeds, args.phase_iterations)}
+        print(json.dumps(row), flush=True)
+        if args.whole:
+            row["whole"] = whole_training(args.task, args.backend, num_seeds, args.iterations)
+            print(json.dumps(row), flush=True)
+        document["rows"].append(row)
+        (args.out / "sweep.json").write_text(json.dumps(document, indent=1))
+    table = markdown(document)
+    (args.out / "sweep.md").write_text(table + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
