@@ -164,6 +164,12 @@ def _per_seed_figures(rollouts: Rollouts) -> dict[str, np.ndarray]:
     }
 
 
+def _json_numbers(values: Any) -> list:
+    """`values` (any shape) as nested lists of floats, None (JSON null) where not finite."""
+    values = np.asarray(values, np.float64)
+    return np.asarray(np.where(np.isfinite(values), values, None)).tolist()
+
+
 def _json_number(value: Any) -> float | None:
     """A float for metrics.jsonl; None (JSON null) where it is not finite (a skipped update)."""
     value = float(value)
@@ -366,34 +372,46 @@ class Trainer:
     def iteration_records(self, metrics: dict[str, Any], rollouts: Rollouts, iteration: int, wall_s: float
                 ) -> list[dict[str, Any]]:
         """One metrics.jsonl record per seed for iteration `iteration` (1-based: completed)."""
-        # One transfer of the whole batch, then NumPy over every seed at once.
+        # One transfer of the whole batch, then NumPy over every seed at once, then Python lists:
+        # the loop below only picks each seed's entries.
         figures = _per_seed_figures(_split_seeds(jax.device_get(rollouts), self.num_seeds))
+        nullable = {name: _json_numbers(figures[name]) for name in
+                    ("energy_output_max", "tank_min", "gate_fraction", "wrench_change_max", "distance_max")}
+        nullable.update({name: _json_numbers(metrics[name]) for name in ("return_mean", "return_elite")})
+        exact = {name: np.asarray(metrics[name]).tolist() for name in
+                 ("attractor_std", "sharpness_std", "stability_violations", "certificate_violations",
+                  "acceptance_rate", "mean_step", "update_skipped")}
+        exact.update({name: np.asarray(figures[name]).tolist() for name in
+                      ("success_rate", "energy_increase_max", "energy_rises", "diverged")})
+        factors = {group: {name: np.asarray(value).tolist() for name, value in metrics[group].items()}
+                   for group in ("dof", "entropy")}
         records = []
         for index, seed in enumerate(self.config.seeds):
             records.append({
                 "iteration": iteration,
                 "seed": seed,
                 "rollouts": iteration * self.config.num_samples,
-                "return_mean": _json_number(metrics["return_mean"][index]),
-                "return_elite": _json_number(metrics["return_elite"][index]),
-                "success_rate": float(figures["success_rate"][index]),
-                "dof": {name: float(value[index]) for name, value in metrics["dof"].items()},
-                "entropy": {name: float(value[index]) for name, value in metrics["entropy"].items()},
-                "attractor_std": float(metrics["attractor_std"][index]),
-                "sharpness_std": float(metrics["sharpness_std"][index]),
-                "stability_violations": int(metrics["stability_violations"][index]),
+                "return_mean": nullable["return_mean"][index],
+                "return_elite": nullable["return_elite"][index],
+                "success_rate": exact["success_rate"][index],
+                **{group: {name: values[index] for name, values in by_name.items()}
+                   for group, by_name in factors.items()},
+                "attractor_std": exact["attractor_std"][index],
+                "sharpness_std": exact["sharpness_std"][index],
+                "stability_violations": exact["stability_violations"][index],
                 # Sampled sets failing the hold certificate (0 with stability=hold; null: not
                 # reported, the task has no inertia samples).
-                "certificate_violations": _count_or_none(metrics["certificate_violations"][index]),
-                "acceptance_rate": float(metrics["acceptance_rate"][index]),
-                "mean_step": float(metrics["mean_step"][index]),
-                **{name: _json_number(figures[name][index])
+                "certificate_violations": _count_or_none(exact["certificate_violations"][index]),
+                "acceptance_rate": exact["acceptance_rate"][index],
+                "mean_step": exact["mean_step"][index],
+                **{name: nullable[name][index]
                    for name in ("energy_output_max", "tank_min", "gate_fraction", "wrench_change_max")},
-                "energy_increase_max": float(figures["energy_increase_max"][index]),
-                "energy_rises": int(figures["energy_rises"][index]),
-                "diverged": int(figures["diverged"][index]),
-                "distance_max": [_json_number(value) for value in figures["distance_max"][index]],
-                "update_skipped": bool(metrics["update_skipped"][index]),
+                "energy_increase_max": exact["energy_increase_max"][index],
+                "energy_rises": exact["energy_rises"][index],
+                "diverged": exact["diverged"][index],
+                # Per rollout, the farthest the controlled point got from the goal (m): Fig. 8a.
+                "distance_max": nullable["distance_max"][index],
+                "update_skipped": exact["update_skipped"][index],
                 "wall_s": wall_s,
             })
         return records
