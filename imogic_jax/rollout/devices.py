@@ -51,23 +51,28 @@ def padded_size(num_parts: int, mesh: jax.sharding.Mesh | None) -> int:
     return -(-num_parts // mesh.size) * mesh.size
 
 
-def split_over(function: Callable[..., Any], mesh: jax.sharding.Mesh | None, *,
-               num_replicated: int = 0) -> Callable[..., Any]:
-    """`function` with the leading axis of its arguments and results split over `mesh`.
+def jit_split(function: Callable[..., Any], mesh: jax.sharding.Mesh | None, *, num_split: int,
+              num_replicated: int = 0, **jit_options: Any) -> Callable[..., Any]:
+    """`jax.jit` of `function` with the leading axis of its arguments and results split over `mesh`.
 
     Each device runs `function` on its consecutive rows (`jax.shard_map`): the rows must divide
-    over the devices (`padded_size`), and every result must lead with the batch axis. The last
-    `num_replicated` arguments go whole to every device. Without a mesh, `function` itself.
+    over the devices (`padded_size`), and every result must lead with the batch axis. The first
+    `num_split` arguments are split, the `num_replicated` after them go whole to every device.
+    The shardings are declared, so inputs from anywhere (NumPy, one device, the last call's
+    results) run the same compiled program.
+    Without a mesh, `jax.jit(function)`. `jit_options` go to `jax.jit` (e.g. `donate_argnums`).
     """
     if mesh is None:
-        return function
+        return jax.jit(function, **jit_options)
+    rows = jax.sharding.NamedSharding(mesh, jax.P(BATCH_AXIS))
+    whole = jax.sharding.NamedSharding(mesh, jax.P())
 
     def split(*args):
-        num_split = len(args) - num_replicated
         in_specs = (jax.P(BATCH_AXIS),) * num_split + (jax.P(),) * num_replicated
         # No collectives: every device's program is the unsplit one on its rows, so the check of
         # which values vary over the mesh (which MJX's internal branches do not pass) is off.
         return jax.shard_map(function, mesh=mesh, in_specs=in_specs, out_specs=jax.P(BATCH_AXIS),
                              check_vma=False)(*args)
 
-    return split
+    in_shardings = (rows,) * num_split + (whole,) * num_replicated
+    return jax.jit(split, in_shardings=in_shardings, out_shardings=rows, **jit_options)

@@ -19,7 +19,7 @@ import mujoco
 from jax import lax
 
 from imogic_jax.policy import IMogicParams
-from imogic_jax.rollout.devices import split_over
+from imogic_jax.rollout.devices import jit_split
 from imogic_jax.rollout.step import Layer, StepRecord, control_step, initial_tank
 from imogic_jax.rollout.summary import Rollouts, summarize_records
 from imogic_jax.tasks.base import Readings, Task
@@ -130,7 +130,7 @@ class MjxRollout:
         def batch(params: IMogicParams, initial_qpos: jax.Array) -> Rollouts:
             return summarize_records(jax.vmap(one)(params, initial_qpos), decimation=decimation)
 
-        self.compiled = jax.jit(split_over(batch, mesh))
+        self.compiled = jit_split(batch, mesh, num_split=2)
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:
         """Rolls out `params` (JAX's default float) from `initial_qpos` (num_rollouts, nq)."""

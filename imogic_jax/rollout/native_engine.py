@@ -35,7 +35,7 @@ import mujoco.batch
 import numpy as np
 
 from imogic_jax.policy import IMogicParams
-from imogic_jax.rollout.devices import split_over
+from imogic_jax.rollout.devices import jit_split
 from imogic_jax.rollout.packing import Packing
 from imogic_jax.rollout.readings import FIELDS, FieldReader
 from imogic_jax.rollout.step import Layer, batched_control_step, initial_tank
@@ -149,7 +149,7 @@ class NativeRollout:
 
         self._build_layouts = layouts
         self._packings: dict[tuple[int, ...], tuple[Packing, Packing]] = {}
-        self._compiled_step = jax.jit(split_over(step, mesh, num_replicated=1), donate_argnums=(2, 3))
+        self._compiled_step = jit_split(step, mesh, num_split=4, num_replicated=1, donate_argnums=(2, 3))
         self._start = jax.jit(start)
         self._summary = jax.jit(summary)
 

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from imogic_jax.policy import IMogicParams
-from imogic_jax.rollout.devices import split_over
+from imogic_jax.rollout.devices import jit_split
 from imogic_jax.rollout.mjx_engine import mjx, solver_model
 from imogic_jax.rollout.readings import FIELDS, FieldReader
 from imogic_jax.rollout.step import Layer, batched_control_step, initial_tank
@@ -118,7 +118,7 @@ class WarpRollout:
             records = jax.tree.map(lambda leaf: jnp.swapaxes(leaf, 0, 1), records)  # (B, T + 1, ...)
             return summarize_records(records, decimation=decimation), most
 
-        self.compiled = jax.jit(split_over(batch, mesh))
+        self.compiled = jit_split(batch, mesh, num_split=2)
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:
         """Rolls out `params` (float32) from `initial_qpos` (num_rollouts, nq).

@@ -364,7 +364,10 @@ class Trainer:
             raise RuntimeError(f"iteration {iteration + 1}: {int(uncertified.sum())} sampled parameter sets fail the "
                                "hold certificate; nothing was rolled out (a corrupted search state?)")
         rollouts = self.engine(flat, self.initial_qpos)
-        returns = rollouts.total_return.reshape(self.num_local, -1)
+        # Through the host (num_seeds x N_s numbers): the update then sees the same input whatever
+        # the engine's output sharding, and compiles once (a sharded engine's outputs carry their
+        # mesh, which an update's state would inherit, so that the next ask compiled again).
+        returns = np.asarray(rollouts.total_return).reshape(self.num_local, -1)
         state, metrics = self._tell(population, returns, state, self.search_params)
         return state, population, rollouts, {**jax.device_get(metrics), "stability_violations": violations,
                                              "certificate_violations": uncertified}
