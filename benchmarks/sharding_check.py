@@ -20,10 +20,7 @@ Writes `sharding.json` (with the device and versions) and `sharding.md` to `--ou
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -33,10 +30,10 @@ import jax
 import numpy as np
 
 from benchmarks.throughput import LEARNED, policy_set
+from benchmarks.training_runs import machine, train_in_subprocess
 from imogic_jax.rollout import make_rollout
 from imogic_jax.runtime import configure_runtime
 from imogic_jax.tasks import TASK_NAMES, make_task
-from imogic_jax.training.records import device_description, versions
 
 SETTINGS = ("never", "always")
 
@@ -73,30 +70,19 @@ def compare_rollouts(task_name: str, engine: str, batch: int, repeats: int) -> d
     }
 
 
-def _train(task_name: str, engine: str, seeds: int, iterations: int, sharding: str, run_dir: Path) -> list[dict]:
-    command = [sys.executable, "-m", "experiments.train", f"task={task_name}", f"backend={engine}",
-               f"num_seeds={seeds}", f"iterations={iterations}", f"sharding={sharding}", "video=false",
-               "figures=false", f"hydra.run.dir={run_dir}"]
-    result = subprocess.run(command, capture_output=True, text=True)
-    if result.returncode:
-        raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-3000:]}")
-    return [{key: value for key, value in json.loads(line).items() if key != "wall_s"}
-            for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-
-
 def compare_training(task_name: str, engine: str, seeds: int, iterations: int) -> dict[str, Any]:
     """Both settings' training metrics, each run in its own process."""
+    walls, runs = {}, {}
     with tempfile.TemporaryDirectory() as directory:
-        started = {}
-        runs = {}
         for setting in SETTINGS:
-            started[setting] = time.perf_counter()
-            runs[setting] = _train(task_name, engine, seeds, iterations, setting, Path(directory) / setting)
-            started[setting] = time.perf_counter() - started[setting]
+            walls[setting], records = train_in_subprocess(
+                [f"task={task_name}", f"backend={engine}", f"num_seeds={seeds}", f"iterations={iterations}",
+                 f"sharding={setting}"], Path(directory) / setting)
+            runs[setting] = [{key: value for key, value in record.items() if key != "wall_s"} for record in records]
     plain, split = (np.array([record["return_mean"] for record in runs[s]], float) for s in SETTINGS)
     return {
         "task": task_name, "engine": engine, "seeds": seeds, "iterations": iterations,
-        "process_wall_s": started,
+        "process_wall_s": walls,
         "metrics_identical": runs["never"] == runs["always"],
         "return_mean_max_relative_difference": float(np.max(np.abs(plain - split) / np.maximum(np.abs(plain), 1e-12))),
         "final_success_rate": {s: [r["success_rate"] for r in runs[s][-seeds:]] for s in SETTINGS},
@@ -135,10 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     if min(args.batch, args.repeats, args.seeds, args.iterations) < 1:
         parser.error("--batch, --repeats, --seeds and --iterations must be integers >= 1")
     configure_runtime()
-    device = f"{device_description()}, {os.cpu_count()} CPU cores"
-    print(f"device: {device}; versions: {versions()}", flush=True)
-    document = {"device": device, "versions": versions(), "date": time.strftime("%Y-%m-%d"),
-                "rollouts": compare_rollouts(args.task, args.engine, args.batch, args.repeats)}
+    document = {**machine(), "rollouts": compare_rollouts(args.task, args.engine, args.batch, args.repeats)}
     print(json.dumps(document["rollouts"]), flush=True)
     document["training"] = compare_training(args.task, args.engine, args.seeds, args.iterations)
     print(json.dumps(document["training"]), flush=True)

@@ -20,10 +20,7 @@ Writes `sweep.json` (with the device and versions) and `sweep.md` to `--out`.
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -33,10 +30,10 @@ from typing import Any
 import jax
 import numpy as np
 
+from benchmarks.training_runs import machine, train_in_subprocess
 from imogic_jax.cli.train import compose_config
 from imogic_jax.runtime import configure_runtime
 from imogic_jax.tasks import TASK_NAMES
-from imogic_jax.training.records import device_description, versions
 from imogic_jax.training.trainer import Trainer, _merge_seeds
 
 PHASES = ("ask", "guards", "rollouts", "tell", "records")
@@ -46,19 +43,10 @@ def whole_training(task: str, backend: str, num_seeds: int, iterations: int) -> 
     """One full training run in its own process."""
     with tempfile.TemporaryDirectory() as directory:
         run_dir = Path(directory) / "run"
-        command = [sys.executable, "-m", "experiments.train", f"task={task}", f"backend={backend}",
-                   f"num_seeds={num_seeds}", f"iterations={iterations}", "video=false", "figures=false",
-                   f"hydra.run.dir={run_dir}"]
-        started = time.perf_counter()
-        result = subprocess.run(command, capture_output=True, text=True)
-        process_s = time.perf_counter() - started
-        if result.returncode:
-            raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-3000:]}")
+        process_s, records = train_in_subprocess([f"task={task}", f"backend={backend}", f"num_seeds={num_seeds}",
+                                               f"iterations={iterations}"], run_dir)
         summary = json.loads((run_dir / "summary.json").read_text())
-        walls: dict[int, float] = {}
-        for line in (run_dir / "metrics.jsonl").read_text().splitlines():
-            record = json.loads(line)
-            walls[record["iteration"]] = record["wall_s"]
+    walls = {record["iteration"]: record["wall_s"] for record in records}
     later = [walls[i] for i in sorted(walls)[1:]]
     return {"process_wall_s": process_s, "training_wall_s": summary["training_wall_s"],
             "first_iteration_s": walls[min(walls)], "iteration_s": statistics.median(later) if later else None}
@@ -132,10 +120,7 @@ def main(argv: list[str] | None = None) -> None:
     if min(*args.num_seeds, args.iterations, args.phase_iterations) < 1:
         parser.error("--num-seeds, --iterations and --phase-iterations must be integers >= 1")
     configure_runtime()
-    device = f"{device_description()}, {os.cpu_count()} CPU cores"
-    print(f"device: {device}; versions: {versions()}", flush=True)
-    document = {"device": device, "versions": versions(), "date": time.strftime("%Y-%m-%d"), "task": args.task,
-                "backend": args.backend, "rows": []}
+    document = {**machine(), "task": args.task, "backend": args.backend, "rows": []}
     args.out.mkdir(parents=True, exist_ok=True)
     for num_seeds in args.num_seeds:
         row: dict[str, Any] = {"num_seeds": num_seeds,

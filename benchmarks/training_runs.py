@@ -1,0 +1,33 @@
+"""What the benchmarks share: the machine they ran on, and a training run in its own process."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from imogic_jax.training.records import device_description, versions
+
+
+def machine() -> dict:
+    """The device (with the host's core count), the library versions and the date; printed too."""
+    device = f"{device_description()}, {os.cpu_count()} CPU cores"
+    print(f"device: {device}; versions: {versions()}", flush=True)
+    return {"device": device, "versions": versions(), "date": time.strftime("%Y-%m-%d")}
+
+
+def train_in_subprocess(overrides: list[str], run_dir: Path) -> tuple[float, list[dict]]:
+    """`python -m experiments.train` with `overrides` (without video and figures) into `run_dir`.
+
+    Returns the process wall time (s) and metrics.jsonl's records; raises RuntimeError with the
+    end of its stderr when the run fails.
+    """
+    command = [sys.executable, "-m", "experiments.train", *overrides, "video=false", "figures=false",
+               f"hydra.run.dir={run_dir}"]
+    started = time.perf_counter()
+    result = subprocess.run(command, capture_output=True, text=True)
+    wall_s = time.perf_counter() - started
+    if result.returncode:
+        raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-3000:]}")
+    return wall_s, [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
