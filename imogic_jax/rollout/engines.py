@@ -138,7 +138,7 @@ def make_rollout(
         whole (on a GPU a loop over searches would cost their throughput) and ignore it.
       sharding: "auto", "always" or "never" (`imogic_jax.rollout.devices`): whether the batch is
         split over this process's devices, whole groups to each on the native engine and single
-        rollouts on MJX and Warp, padded with copies of the first group to divide.
+        rollouts on MJX and Warp, padded with copies of the first group (or rollout) to divide.
     """
     num_rollouts = _positive_int("num_rollouts", num_rollouts)
     group_size = num_rollouts if group_size is None else _positive_int("group_size", group_size)
