@@ -30,7 +30,7 @@ import jax
 import numpy as np
 
 from benchmarks.throughput import LEARNED, policy_set
-from benchmarks.training_runs import machine, train_in_subprocess
+from benchmarks.training_runs import machine, train_in_subprocess, write_outputs
 from imogic_jax.rollout import make_rollout
 from imogic_jax.runtime import configure_runtime
 from imogic_jax.tasks import TASK_NAMES, make_task
@@ -125,11 +125,7 @@ def main(argv: list[str] | None = None) -> None:
     print(json.dumps(document["rollouts"]), flush=True)
     document["training"] = compare_training(args.task, args.engine, args.seeds, args.iterations)
     print(json.dumps(document["training"]), flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "sharding.json").write_text(json.dumps(document, indent=1))
-    table = markdown(document)
-    (args.out / "sharding.md").write_text(table + "\n")
-    print(table)
+    write_outputs(args.out, "sharding", document, markdown(document))
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from benchmarks.training_runs import machine, train_in_subprocess
+from benchmarks.training_runs import machine, train_in_subprocess, write_outputs
 from imogic_jax.cli.train import compose_config
 from imogic_jax.runtime import configure_runtime
 from imogic_jax.tasks import TASK_NAMES
@@ -121,7 +121,6 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--num-seeds, --iterations and --phase-iterations must be integers >= 1")
     configure_runtime()
     document = {**machine(), "task": args.task, "backend": args.backend, "rows": []}
-    args.out.mkdir(parents=True, exist_ok=True)
     for num_seeds in args.num_seeds:
         row: dict[str, Any] = {"num_seeds": num_seeds,
                                "phases": by_phase(args.task, args.backend, num_seeds, args.phase_iterations)}
@@ -130,10 +129,8 @@ def main(argv: list[str] | None = None) -> None:
             row["whole"] = whole_training(args.task, args.backend, num_seeds, args.iterations)
             print(json.dumps(row), flush=True)
         document["rows"].append(row)
-        (args.out / "sweep.json").write_text(json.dumps(document, indent=1))
-    table = markdown(document)
-    (args.out / "sweep.md").write_text(table + "\n")
-    print(table)
+        # After every row, so that a long run stopped early keeps what it measured.
+        write_outputs(args.out, "sweep", document, markdown(document))
 
 
 if __name__ == "__main__":

@@ -31,3 +31,11 @@ def train_in_subprocess(overrides: list[str], run_dir: Path) -> tuple[float, lis
     if result.returncode:
         raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-3000:]}")
     return wall_s, [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def write_outputs(out: Path, name: str, document: dict, table: str) -> None:
+    """`document` as `out/name.json` and `table` as `out/name.md`; prints the table."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps(document, indent=1))
+    (out / f"{name}.md").write_text(table + "\n")
+    print(table)
