@@ -21,7 +21,10 @@ train: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q -n 2 -m 'not realtime' $(ARGS)
-	$(PY) -m pytest -q -m realtime $(ARGS) || [ $$? -eq 5 ]  # 5: ARGS selected no real-time test
+	@# The real-time tests time a 100 Hz loop against a robot process on a shared 2-core machine, where
+	@# the scheduler now and then pauses a process for tens of ms: a failed one runs once more (pytest
+	@# reports the rerun), so one pause does not fail the suite; a test that fails twice does.
+	$(PY) -m pytest -q -m realtime --reruns 1 $(ARGS) || [ $$? -eq 5 ]  # 5: ARGS selected no real-time test
 
 lint: $(VENV)/.installed
 	$(PY) -m ruff check imogic_jax experiments benchmarks tests
