@@ -23,8 +23,10 @@ test: $(VENV)/.installed
 	$(PY) -m pytest -q -n 2 -m 'not realtime' $(ARGS)
 	@# The real-time tests time a 100 Hz loop against a robot process on a shared 2-core machine, where
 	@# the scheduler now and then pauses a process for tens of ms: a failed one runs once more (pytest
-	@# reports the rerun), so one pause does not fail the suite; a test that fails twice does.
-	$(PY) -m pytest -q -m realtime --reruns 1 $(ARGS) || [ $$? -eq 5 ]  # 5: ARGS selected no real-time test
+	@# reports the rerun), so one pause does not fail the suite; a test that fails twice does. They are
+	@# collected from tests/executor alone: collecting the whole suite imports JAX, MJX, Brax and Ray
+	@# into the process whose loop they time, which made the peg's 100 Hz run miss states.
+	$(PY) -m pytest -q -m realtime --reruns 1 $(or $(ARGS),tests/executor) || [ $$? -eq 5 ]  # 5: ARGS selected no real-time test
 
 lint: $(VENV)/.installed
 	$(PY) -m ruff check imogic_jax experiments benchmarks tests
