@@ -27,12 +27,12 @@ of `P` gains `tau` times the sum of the others, and for D = 1 the sample is `mea
 Guarantee. In exact arithmetic, for D >= 2, `lambda_min(S) >= tau (tr(P) - lambda_min(P)) >=
 tau lambda_max(P)`, so every sample has condition number at most `(1 + (D - 1) tau) / tau`
 (2.6e5 in float32) whatever the mean, dof or chi-square draws; for D = 1, `S >= tau * mean`.
-float32 `jnp.linalg.eigvalsh` errs by at most about 3e-7 lambda_max on such matrices (measured
-for D <= 6), an order of magnitude below the floor. Hence, for every mean whose Cholesky factor
-exists in the working dtype (tested: SPD means with condition number up to 1e6, D in
-{1, 2, 3, 6}) and every dof in [D + 1, 1e7], each sample is finite, exactly symmetric and
-positive definite as `imogic_jax.policy.is_stable` checks it (smallest eigenvalue of the
-symmetric part from float32 `eigvalsh` > 0); the tests assert that the computed smallest
+The float32 eigenvalues of `imogic_jax.symmetric_eigenvalues` err by at most about 4e-7
+lambda_max (measured for D <= 6), an order of magnitude below the floor. Hence, for every mean
+whose Cholesky factor exists in the working dtype (tested: SPD means with condition number up to
+1e6, D in {1, 2, 3, 6}) and every dof in [D + 1, 1e7], each sample is finite, exactly symmetric
+and positive definite as `imogic_jax.policy.is_stable` checks it (smallest eigenvalue of the
+symmetric part, in float32, > 0); the tests assert that the computed smallest
 eigenvalue is at least `tau lambda_max / 2` (D >= 2) and `S >= tau mean` (D = 1).
 
 The floors are needed: exact Wishart samples at dof = D + 1 around a mean of condition number

@@ -47,6 +47,7 @@ import scipy.linalg
 
 from imogic_jax.arrays import Array
 from imogic_jax.policy import IMogicParams, is_stable, namespace
+from imogic_jax.symmetric_eigenvalues import symmetric_eigenvalues
 
 # kappa and rho must stay this far below 1: margin against float32 rounding of the eigenvalues.
 CERTIFICATE_TOLERANCE = 1e-3
@@ -147,7 +148,7 @@ def _largest_eigenvalue(xp, matrix):
     """Lmax of the symmetric part; NaN for a matrix with a NaN (NumPy's eigvalsh would raise)."""
     if xp is np and not np.all(np.isfinite(matrix)):
         return np.nan
-    return xp.linalg.eigvalsh(_symmetric(xp, matrix))[..., -1]
+    return symmetric_eigenvalues(matrix)[..., -1]
 
 
 def _largest_relative_eigenvalue(xp, matrix, metric):

@@ -28,6 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from imogic_jax.symmetric_eigenvalues import symmetric_eigenvalues
+
 
 class IMogicParams(NamedTuple):
     """Parameters theta of eq. (5); `D = dim(s)`, `K` = number of mixture components.
@@ -175,8 +177,7 @@ def lyapunov(params: IMogicParams, s, sd, inertia) -> Any:
 
 def _eigenvalue_range(xp: ModuleType, matrices) -> tuple[Any, Any]:
     """Smallest eigenvalue of the symmetric part, and its largest |eigenvalue|, per matrix."""
-    symmetric = 0.5 * (matrices + xp.swapaxes(matrices, -1, -2))
-    eigenvalues = xp.linalg.eigvalsh(symmetric)
+    eigenvalues = symmetric_eigenvalues(matrices)
     return eigenvalues[..., 0], xp.max(xp.abs(eigenvalues), axis=-1)
 
 

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from imogic_jax import distributions
 from imogic_jax.policy import IMogicParams, is_stable
+from imogic_jax.symmetric_eigenvalues import symmetric_eigenvalues
 
 TAU = 32 * np.finfo(np.float32).eps  # the samplers' floor
 DIMS = (1, 2, 3, 6)
@@ -193,7 +194,7 @@ def _spd_checker(dim: int):
             samples, samples, empty, empty, jnp.zeros((BATCH, 0, dim)), jnp.zeros((BATCH, 0))
         )
         stable = jax.vmap(is_stable)(params)
-        eigenvalues = jnp.linalg.eigvalsh(samples)
+        eigenvalues = symmetric_eigenvalues(samples)
         if dim == 1:
             margin = samples[:, 0, 0] / (TAU * means[:, 0, 0])
         else:

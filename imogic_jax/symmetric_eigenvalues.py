@@ -1,0 +1,77 @@
+"""Eigenvalues of small symmetric matrices, the same on every device and at every batch size.
+
+The stability checks (eq. (6) in `imogic_jax.policy.is_stable`, the hold certificate in
+`imogic_jax.hold`) need the eigenvalues of many (D, D) matrices, D <= 6: one set per member,
+per rejection round, per search. Under JAX they are computed here by the cyclic Jacobi method
+(Golub and Van Loan, Matrix Computations, 4th ed., section 8.5), written in `jax.numpy`, rather
+than by `jnp.linalg.eigvalsh`, because on a GPU `eigvalsh` calls cuSOLVER's batched Jacobi
+solver, which refuses large batches: 1024 paper-scale searches with the hold certificate
+(about 2.5e5 matrices in one call) stopped with `gpusolverDnSsyevjBatched_bufferSize ...
+cuSolver invalid value error` on an H200 (jax 0.11.2). Written in array operations, the method
+has no batch limit, fuses into the surrounding kernels, and runs the same arithmetic on a CPU,
+where the test suite checks it, as on a GPU.
+
+Each rotation zeroes one off-diagonal pair (p, q) with
+
+    theta = (a_qq - a_pp) / (2 a_pq),  t = sign(theta) / (|theta| + sqrt(1 + theta^2)),
+    c = 1 / sqrt(1 + t^2),  s = t c,  a_pp <- a_pp - t a_pq,  a_qq <- a_qq + t a_pq
+
+(Rutishauser's update of the diagonal, which avoids the cancellation of rotating it). Measured
+in float32 on 20000 random symmetric matrices each (D in {2, 3, 6}, condition numbers 1 to 1e8):
+6 sweeps reach the floor of the rounding error, at most 4e-7 lambda_max against float64
+(LAPACK's float32 `eigvalsh`: up to 1.3e-6); `SWEEPS` = 8 leaves two sweeps of margin. NumPy
+inputs take NumPy's `eigvalsh`, in their own dtype.
+"""
+
+import functools
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from imogic_jax.arrays import Array
+
+SWEEPS = 8  # cyclic sweeps; 6 reach float32's rounding floor for D <= 6 (module docstring)
+
+
+def symmetric_eigenvalues(matrices: Array, *, sweeps: int = SWEEPS) -> Array:
+    """The eigenvalues of the symmetric part of each matrix, ascending.
+
+    Args:
+        matrices: `(..., D, D)`, NumPy or JAX; NaN entries give NaN eigenvalues.
+        sweeps: cyclic Jacobi sweeps (JAX inputs only).
+
+    Returns:
+        `(..., D)` in the inputs' namespace and dtype.
+    """
+    if isinstance(matrices, np.ndarray):
+        return np.linalg.eigvalsh(0.5 * (matrices + np.swapaxes(matrices, -1, -2)))
+    return _jacobi_eigenvalues(jnp.asarray(matrices), sweeps)
+
+
+@functools.partial(jax.jit, static_argnums=1)  # one compilation per shape, also for eager callers
+def _jacobi_eigenvalues(matrices: jax.Array, sweeps: int) -> jax.Array:
+    dim = matrices.shape[-1]
+    pairs = tuple(itertools.combinations(range(dim), 2))
+
+    def sweep(_, a):
+        for p, q in pairs:
+            a_pq, a_pp, a_qq = a[..., p, q], a[..., p, p], a[..., q, q]
+            zero = a_pq == 0
+            theta = (a_qq - a_pp) / (2 * jnp.where(zero, 1, a_pq))
+            t = jnp.where(zero, 0, jnp.where(theta == 0, 1, jnp.sign(theta) / (jnp.abs(theta)
+                                                                            + jnp.hypot(1, theta))))
+            c = jax.lax.rsqrt(1 + t * t)[..., None]
+            s = t[..., None] * c
+            row_p, row_q = a[..., p, :], a[..., q, :]
+            a = a.at[..., p, :].set(c * row_p - s * row_q).at[..., q, :].set(s * row_p + c * row_q)
+            column_p, column_q = a[..., :, p], a[..., :, q]
+            a = a.at[..., :, p].set(c * column_p - s * column_q).at[..., :, q].set(s * column_p + c * column_q)
+            a = a.at[..., p, q].set(0).at[..., q, p].set(0)
+            a = a.at[..., p, p].set(a_pp - t * a_pq).at[..., q, q].set(a_qq + t * a_pq)
+        return a
+
+    symmetric = 0.5 * (matrices + jnp.swapaxes(matrices, -1, -2))
+    diagonalised = jax.lax.fori_loop(0, sweeps, sweep, symmetric) if pairs else symmetric
+    return jnp.sort(jnp.diagonal(diagonalised, 0, -2, -1), axis=-1)
