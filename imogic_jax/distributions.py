@@ -27,8 +27,10 @@ of `P` gains `tau` times the sum of the others, and for D = 1 the sample is `mea
 Guarantee. In exact arithmetic, for D >= 2, `lambda_min(S) >= tau (tr(P) - lambda_min(P)) >=
 tau lambda_max(P)`, so every sample has condition number at most `(1 + (D - 1) tau) / tau`
 (2.6e5 in float32) whatever the mean, dof or chi-square draws; for D = 1, `S >= tau * mean`.
-The float32 eigenvalues of `imogic_jax.symmetric_eigenvalues` err by at most about 4e-7
-lambda_max (measured for D <= 6), an order of magnitude below the floor. Hence, for every mean
+The float32 eigenvalues of the stability checks (`imogic_jax.symmetric_eigenvalues`: LAPACK's
+on a CPU, a Jacobi method elsewhere) err by at most about 3e-7 lambda_max on such matrices
+(LAPACK, measured for D <= 6; the Jacobi method stays within 4e-7 on harder ones), an order of
+magnitude below the floor. Hence, for every mean
 whose Cholesky factor exists in the working dtype (tested: SPD means with condition number up to
 1e6, D in {1, 2, 3, 6}) and every dof in [D + 1, 1e7], each sample is finite, exactly symmetric
 and positive definite as `imogic_jax.policy.is_stable` checks it (smallest eigenvalue of the

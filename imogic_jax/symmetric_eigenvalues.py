@@ -1,15 +1,15 @@
-"""Eigenvalues of small symmetric matrices, the same on every device and at every batch size.
+"""Eigenvalues of small symmetric matrices, with no batch limit on any device.
 
 The stability checks (eq. (6) in `imogic_jax.policy.is_stable`, the hold certificate in
 `imogic_jax.hold`) need the eigenvalues of many (D, D) matrices, D <= 6: one set per member,
-per rejection round, per search. Under JAX they are computed here by the cyclic Jacobi method
-(Golub and Van Loan, Matrix Computations, 4th ed., section 8.5), written in `jax.numpy`, rather
-than by `jnp.linalg.eigvalsh`, because on a GPU `eigvalsh` calls cuSOLVER's batched Jacobi
-solver, which refuses large batches: 1024 paper-scale searches with the hold certificate
-(about 2.5e5 matrices in one call) stopped with `gpusolverDnSsyevjBatched_bufferSize ...
-cuSolver invalid value error` on an H200 (jax 0.11.2). Written in array operations, the method
-has no batch limit, fuses into the surrounding kernels, and runs the same arithmetic on a CPU,
-where the test suite checks it, as on a GPU.
+per rejection round, per search. On a GPU, `jnp.linalg.eigvalsh` calls cuSOLVER's batched Jacobi
+solver, which refuses large batches: 1024 paper-scale searches with the hold certificate (about
+2.5e5 matrices in one call) stopped with `gpusolverDnSsyevjBatched_bufferSize ... cuSolver
+invalid value error` on an H200 (jax 0.11.2). Off the CPU they are therefore computed by the
+cyclic Jacobi method (Golub and Van Loan, Matrix Computations, 4th ed., section 8.5) written in
+`jax.numpy`: array operations with no batch limit, fused into the surrounding kernels. On the
+CPU, LAPACK's `eigvalsh` stays: it has no such limit, and the Jacobi method's longer programs
+cost a paper-scale training on the 2-core CPU about 2 s of its 14-16 s (BENCHMARKS.md).
 
 Each rotation zeroes one off-diagonal pair (p, q) with
 
@@ -19,8 +19,9 @@ Each rotation zeroes one off-diagonal pair (p, q) with
 (Rutishauser's update of the diagonal, which avoids the cancellation of rotating it). Measured
 in float32 on 20000 random symmetric matrices each (D in {2, 3, 6}, condition numbers 1 to 1e8):
 6 sweeps reach the floor of the rounding error, at most 4e-7 lambda_max against float64
-(LAPACK's float32 `eigvalsh`: up to 1.3e-6); `SWEEPS` = 8 leaves two sweeps of margin. NumPy
-inputs take NumPy's `eigvalsh`, in their own dtype.
+(LAPACK's float32 `eigvalsh`: up to 1.3e-6); `SWEEPS` = 8 leaves two sweeps of margin. The
+tests run the Jacobi method on the CPU, alone and inside both stability checks. NumPy inputs
+take NumPy's `eigvalsh`, in their own dtype.
 """
 
 import functools
@@ -35,18 +36,37 @@ from imogic_jax.arrays import Array
 SWEEPS = 8  # cyclic sweeps; 6 reach float32's rounding floor for D <= 6 (module docstring)
 
 
-def symmetric_eigenvalues(matrices: Array, *, sweeps: int = SWEEPS) -> Array:
+def symmetric_eigenvalues(matrices: Array, *, method: str | None = None) -> Array:
     """The eigenvalues of the symmetric part of each matrix, ascending.
 
     Args:
         matrices: `(..., D, D)`, NumPy or JAX; NaN entries give NaN eigenvalues.
-        sweeps: cyclic Jacobi sweeps (JAX inputs only).
+        method: for JAX inputs, "lapack" (`jnp.linalg.eigvalsh`) or "jacobi"
+            (`jacobi_eigenvalues`); None: `default_method()`.
 
     Returns:
         `(..., D)` in the inputs' namespace and dtype.
     """
     if isinstance(matrices, np.ndarray):
         return np.linalg.eigvalsh(0.5 * (matrices + np.swapaxes(matrices, -1, -2)))
+    method = default_method() if method is None else method
+    if method == "lapack":
+        return jnp.linalg.eigvalsh(0.5 * (matrices + jnp.swapaxes(matrices, -1, -2)))
+    if method == "jacobi":
+        return jacobi_eigenvalues(jnp.asarray(matrices))
+    raise ValueError(f"symmetric_eigenvalues: method must be 'lapack', 'jacobi' or None, got {method!r}")
+
+
+def default_method() -> str:
+    """The method for JAX inputs: LAPACK where JAX computes on the CPU, else Jacobi (module docstring)."""
+    return "lapack" if jax.default_backend() == "cpu" else "jacobi"
+
+
+def jacobi_eigenvalues(matrices: Array, *, sweeps: int = SWEEPS) -> jax.Array:
+    """The eigenvalues of the symmetric part of each matrix by cyclic Jacobi sweeps, ascending.
+
+    `matrices (..., D, D)` -> `(..., D)`, in the inputs' dtype.
+    """
     return _jacobi_eigenvalues(jnp.asarray(matrices), sweeps)
 
 

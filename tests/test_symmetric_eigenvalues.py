@@ -1,5 +1,6 @@
-"""Eigenvalues of small symmetric matrices: accuracy against float64 LAPACK, any batch size,
-NaN propagation, the NumPy path, and the stability checks built on them."""
+"""Eigenvalues of small symmetric matrices: the Jacobi method's accuracy against float64 LAPACK,
+any batch size, NaN propagation, the choice of method, and the NumPy path. (tests/test_hold.py
+runs the hold certificate's soundness test with either method.)"""
 
 import functools
 
@@ -8,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from imogic_jax.symmetric_eigenvalues import symmetric_eigenvalues
+from imogic_jax import policy, symmetric_eigenvalues
+from imogic_jax.symmetric_eigenvalues import jacobi_eigenvalues
 
 NUM_MATRICES = 4000
 
@@ -25,7 +27,7 @@ def random_symmetric(rng: np.random.Generator, dim: int, condition: float, count
 
 @functools.cache
 def _jitted():
-    return jax.jit(symmetric_eigenvalues)
+    return jax.jit(jacobi_eigenvalues)
 
 
 @pytest.mark.parametrize("dim", [1, 2, 3, 6])
@@ -52,7 +54,7 @@ def test_the_symmetric_part_is_what_counts():
 def test_a_batch_beyond_cusolvers_limit_under_vmap():
     # 1024 searches x 8 rounds x 15 members x 2 matrices: the shape at which cuSOLVER stopped.
     matrices = jnp.broadcast_to(jnp.diag(jnp.arange(1.0, 4.0)), (1024, 8, 15, 2, 3, 3))
-    smallest = jax.jit(jax.vmap(lambda m: symmetric_eigenvalues(m)[..., 0]))(matrices)
+    smallest = jax.jit(jax.vmap(lambda m: jacobi_eigenvalues(m)[..., 0]))(matrices)
     assert smallest.shape == (1024, 8, 15, 2)
     assert np.all(np.asarray(smallest) == 1.0)
 
@@ -62,11 +64,41 @@ def test_nan_entries_give_nan_and_empty_batches_stay_empty():
     eigenvalues = np.asarray(_jitted()(matrices))
     np.testing.assert_array_equal(eigenvalues[0], [1.0, 1.0, 1.0])
     assert np.all(np.isnan(eigenvalues[1]))
-    assert symmetric_eigenvalues(jnp.zeros((0, 6, 6))).shape == (0, 6)
+    assert jacobi_eigenvalues(jnp.zeros((0, 6, 6))).shape == (0, 6)
+
+
+def test_the_method_lapack_on_the_cpu_jacobi_elsewhere_and_a_bad_name_refused():
+    assert jax.default_backend() == "cpu" and symmetric_eigenvalues.default_method() == "lapack"
+    matrices = jnp.asarray(random_symmetric(np.random.default_rng(2), 3, 1e3, 30))
+    np.testing.assert_array_equal(np.asarray(symmetric_eigenvalues.symmetric_eigenvalues(matrices)),
+                                  np.asarray(jnp.linalg.eigvalsh(matrices)))
+    np.testing.assert_array_equal(np.asarray(symmetric_eigenvalues.symmetric_eigenvalues(matrices, method="jacobi")),
+                                  np.asarray(jacobi_eigenvalues(matrices)))
+    with pytest.raises(ValueError, match="'lapack', 'jacobi' or None, got 'qr'"):
+        symmetric_eigenvalues.symmetric_eigenvalues(matrices, method="qr")
+
+
+def test_is_stable_decides_alike_with_either_method(monkeypatch):
+    rng = np.random.default_rng(3)
+    for dim, num_components in ((2, 1), (3, 2), (6, 3)):
+        # A quarter of the pool's matrices have one negative eigenvalue, at least 1e-5 of the
+        # largest (far beyond either method's error): about a third of the sets pass.
+        count = 2 + 2 * num_components
+        pool = rng.permutation(random_symmetric(rng, dim, 1e5, 40 * count)).reshape(40, count, dim, dim)
+        sets = policy.IMogicParams(
+            jnp.asarray(pool[:, 0]), jnp.asarray(pool[:, 1]), jnp.asarray(pool[:, 2:2 + num_components]),
+            jnp.asarray(pool[:, 2 + num_components:]), jnp.zeros((40, num_components, dim)),
+            jnp.ones((40, num_components)))
+        decisions = {}
+        for method in ("lapack", "jacobi"):
+            monkeypatch.setattr(symmetric_eigenvalues, "default_method", lambda m=method: m)
+            decisions[method] = np.asarray(jax.jit(jax.vmap(policy.is_stable))(sets))
+        np.testing.assert_array_equal(decisions["lapack"], decisions["jacobi"])
+        assert 0 < decisions["jacobi"].sum() < 40, (dim, decisions["jacobi"].sum())
 
 
 def test_numpy_inputs_stay_numpy_float64():
     matrices = random_symmetric(np.random.default_rng(1), 6, 1e4, 20).astype(np.float64)
-    eigenvalues = symmetric_eigenvalues(matrices)
+    eigenvalues = symmetric_eigenvalues.symmetric_eigenvalues(matrices)
     assert isinstance(eigenvalues, np.ndarray) and eigenvalues.dtype == np.float64
     np.testing.assert_array_equal(eigenvalues, np.linalg.eigvalsh(matrices))
