@@ -2,11 +2,12 @@
 
 The stability checks (eq. (6) in `imogic_jax.policy.is_stable`, the hold certificate in
 `imogic_jax.hold`) need the eigenvalues of many (D, D) matrices, D <= 6: one set per member,
-per rejection round, per search. On a GPU, `jnp.linalg.eigvalsh` calls cuSOLVER's batched Jacobi
-solver, which refuses large batches: 1024 paper-scale searches with the hold certificate (about
-2.5e5 matrices in one call) stopped with `gpusolverDnSsyevjBatched_bufferSize ... cuSolver
-invalid value error` on an H200 (jax 0.11.2). Off the CPU they are therefore computed by the
-cyclic Jacobi method (Golub and Van Loan, Matrix Computations, 4th ed., section 8.5) written in
+per rejection round, per search. On a GPU, `jnp.linalg.eigvalsh` calls cuSOLVER's batched
+Jacobi solver, which refuses large batches: 1024 paper-scale searches of block Task 2 with the
+hold certificate (16 rejection rounds of 15360 members with K = 8, about 3.9e6 matrices in one
+call) stopped with `gpusolverDnSsyevjBatched_bufferSize ... cuSolver invalid value error` on
+an H200 (jax 0.11.2). Off the CPU they are therefore computed by the cyclic Jacobi method
+(Golub and Van Loan, Matrix Computations, 4th ed., section 8.5) written in
 `jax.numpy`: array operations with no batch limit, fused into the surrounding kernels. On the
 CPU, LAPACK's `eigvalsh` stays: it has no such limit, and the Jacobi method's longer programs
 cost a paper-scale training on the 2-core CPU about 2 s of its 14-16 s (BENCHMARKS.md).

@@ -52,10 +52,10 @@ def test_the_symmetric_part_is_what_counts():
 
 
 def test_a_batch_beyond_cusolvers_limit_under_vmap():
-    # 1024 searches x 8 rounds x 15 members x 2 matrices: the shape at which cuSOLVER stopped.
-    matrices = jnp.broadcast_to(jnp.diag(jnp.arange(1.0, 4.0)), (1024, 8, 15, 2, 3, 3))
+    # 1024 searches x 16 rounds x 15 members x 16 mixture matrices: where cuSOLVER stopped.
+    matrices = jnp.broadcast_to(jnp.diag(jnp.arange(1.0, 3.0)), (1024, 16, 15, 16, 2, 2))
     smallest = jax.jit(jax.vmap(lambda m: jacobi_eigenvalues(m)[..., 0]))(matrices)
-    assert smallest.shape == (1024, 8, 15, 2)
+    assert smallest.shape == (1024, 16, 15, 16)
     assert np.all(np.asarray(smallest) == 1.0)
 
 
