@@ -30,11 +30,11 @@ tau lambda_max(P)`, so every sample has condition number at most `(1 + (D - 1) t
 The float32 eigenvalues of the stability checks (`imogic_jax.symmetric_eigenvalues`: LAPACK's
 on a CPU, a Jacobi method elsewhere) err by at most about 3e-7 lambda_max on such matrices
 (LAPACK, measured for D <= 6; the Jacobi method stays within 4e-7 on harder ones), an order of
-magnitude below the floor. Hence, for every mean
-whose Cholesky factor exists in the working dtype (tested: SPD means with condition number up to
-1e6, D in {1, 2, 3, 6}) and every dof in [D + 1, 1e7], each sample is finite, exactly symmetric
-and positive definite as `imogic_jax.policy.is_stable` checks it (smallest eigenvalue of the
-symmetric part, in float32, > 0); the tests assert that the computed smallest
+magnitude below the floor. Hence, for every mean whose Cholesky factor exists in the working
+dtype (tested: SPD means with condition number up to 1e6, D in {1, 2, 3, 6}) and every dof in
+[D + 1, 1e7], each sample is finite, exactly symmetric and positive definite as
+`imogic_jax.policy.is_stable` checks it (smallest eigenvalue of the symmetric part, in float32,
+> 0); the tests assert that the computed smallest
 eigenvalue is at least `tau lambda_max / 2` (D >= 2) and `S >= tau mean` (D = 1).
 
 The floors are needed: exact Wishart samples at dof = D + 1 around a mean of condition number
