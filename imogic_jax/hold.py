@@ -47,7 +47,7 @@ import scipy.linalg
 
 from imogic_jax.arrays import Array
 from imogic_jax.policy import IMogicParams, is_stable, namespace
-from imogic_jax.symmetric_eigenvalues import symmetric_eigenvalues
+from imogic_jax.symmetric_eigenvalues import symmetric_eigenvalues, symmetric_part
 
 # kappa and rho must stay this far below 1: margin against float32 rounding of the eigenvalues.
 CERTIFICATE_TOLERANCE = 1e-3
@@ -110,10 +110,6 @@ def make_hold_spec(period: float, mobilities, goal_inertia, *, upper_period: flo
                       for value in (period, upper_period, physics_step, mobilities, inertia)))
 
 
-def _symmetric(xp, matrix):
-    return 0.5 * (matrix + xp.swapaxes(matrix, -1, -2))
-
-
 def damping_bound(params: IMogicParams):
     """D_max = D0 + sum_k sqrt(2 / (e l_k)) D_k (S7), an upper bound of Dbar(s); (D, D)."""
     xp = namespace(params)
@@ -138,10 +134,10 @@ def _cholesky(xp, matrix):
     """
     if xp is np:
         try:
-            return np.linalg.cholesky(_symmetric(np, matrix))
+            return np.linalg.cholesky(symmetric_part(np, matrix))
         except np.linalg.LinAlgError:
             return np.full(np.shape(matrix), np.nan)
-    return jnp.linalg.cholesky(_symmetric(jnp, matrix))
+    return jnp.linalg.cholesky(symmetric_part(jnp, matrix))
 
 
 def _largest_eigenvalue(xp, matrix):
@@ -157,7 +153,7 @@ def _largest_relative_eigenvalue(xp, matrix, metric):
     NaN when `metric` is not positive definite.
     """
     factor = _cholesky(xp, metric)
-    left = xp.linalg.solve(factor, _symmetric(xp, matrix))
+    left = xp.linalg.solve(factor, symmetric_part(xp, matrix))
     whitened = xp.linalg.solve(factor, xp.swapaxes(left, -1, -2))
     return _largest_eigenvalue(xp, whitened)
 
@@ -176,7 +172,7 @@ def certificate(params: IMogicParams, spec: HoldSpec, *, tolerance: float = CERT
     """
     xp = namespace(params, spec)
     # (C1): kappa_i = (T/2) lmax(U_i^1/2 D_max U_i^1/2) = (T/2) lmax(L_i^T D_max L_i), U_i = L_i L_i^T.
-    damping = _symmetric(xp, damping_bound(params))
+    damping = symmetric_part(xp, damping_bound(params))
     factors = _cholesky(xp, spec.mobilities)
     scaled = xp.swapaxes(factors, -1, -2) @ damping @ factors
     kappa = 0.5 * spec.period * xp.max(_largest_eigenvalue(xp, scaled))
@@ -184,9 +180,9 @@ def certificate(params: IMogicParams, spec: HoldSpec, *, tolerance: float = CERT
     local_ratio = 0.5 * spec.period * _largest_relative_eigenvalue(xp, stiffness, params.base_damping)
     local_damping = params.base_damping + 0.5 * spec.physics_step * stiffness
     inertia_factor = _cholesky(xp, spec.goal_inertia)
+    half_whitened = xp.linalg.solve(inertia_factor, symmetric_part(xp, local_damping))  # L^-1 D
     local_kappa = 0.5 * spec.upper_period * _largest_eigenvalue(
-        xp, xp.linalg.solve(inertia_factor, xp.swapaxes(xp.linalg.solve(inertia_factor, _symmetric(xp, local_damping)),
-                                                      -1, -2)))
+        xp, xp.linalg.solve(inertia_factor, xp.swapaxes(half_whitened, -1, -2)))
     stable = is_stable(params)
     limit = 1.0 - tolerance
     # NaN (an indefinite D0) compares False: not certified.

@@ -18,11 +18,11 @@ Each rotation zeroes one off-diagonal pair (p, q) with
     c = 1 / sqrt(1 + t^2),  s = t c,  a_pp <- a_pp - t a_pq,  a_qq <- a_qq + t a_pq
 
 (Rutishauser's update of the diagonal, which avoids the cancellation of rotating it). Measured
-in float32 on 20000 random symmetric matrices each (D in {2, 3, 6}, condition numbers 1 to 1e8):
-6 sweeps reach the floor of the rounding error, at most 4e-7 lambda_max against float64
-(LAPACK's float32 `eigvalsh`: up to 1.3e-6); `SWEEPS` = 8 leaves two sweeps of margin. The
-tests run the Jacobi method on the CPU, alone and inside both stability checks. NumPy inputs
-take NumPy's `eigvalsh`, in their own dtype.
+in float32 on random symmetric matrices (D in {2, 3, 6}, condition numbers 1 to 1e8): 6 sweeps
+reach the floor of the rounding error, at most 4e-7 lambda_max against float64 (LAPACK's float32
+`eigvalsh`: up to 1.3e-6; `pytest -s tests/test_symmetric_eigenvalues.py` prints both);
+`SWEEPS` = 8 leaves two sweeps of margin. The tests run the Jacobi method on the CPU, alone and
+inside both stability checks. NumPy inputs take NumPy's `eigvalsh`, in their own dtype.
 """
 
 import functools
@@ -37,6 +37,11 @@ from imogic_jax.arrays import Array
 SWEEPS = 8  # cyclic sweeps; 6 reach float32's rounding floor for D <= 6 (module docstring)
 
 
+def symmetric_part(xp, matrices):
+    """`(M + M^T) / 2` of each `(..., D, D)` matrix, exactly symmetric; `xp` is numpy or jax.numpy."""
+    return 0.5 * (matrices + xp.swapaxes(matrices, -1, -2))
+
+
 def symmetric_eigenvalues(matrices: Array, *, method: str | None = None) -> Array:
     """The eigenvalues of the symmetric part of each matrix, ascending.
 
@@ -49,12 +54,12 @@ def symmetric_eigenvalues(matrices: Array, *, method: str | None = None) -> Arra
         `(..., D)` in the inputs' namespace and dtype.
     """
     if isinstance(matrices, np.ndarray):
-        return np.linalg.eigvalsh(0.5 * (matrices + np.swapaxes(matrices, -1, -2)))
+        return np.linalg.eigvalsh(symmetric_part(np, matrices))
     method = default_method() if method is None else method
     if method == "lapack":
-        return jnp.linalg.eigvalsh(0.5 * (matrices + jnp.swapaxes(matrices, -1, -2)))
+        return jnp.linalg.eigvalsh(symmetric_part(jnp, matrices))
     if method == "jacobi":
-        return jacobi_eigenvalues(jnp.asarray(matrices))
+        return jacobi_eigenvalues(matrices)
     raise ValueError(f"symmetric_eigenvalues: method must be 'lapack', 'jacobi' or None, got {method!r}")
 
 
@@ -63,16 +68,12 @@ def default_method() -> str:
     return "lapack" if jax.default_backend() == "cpu" else "jacobi"
 
 
+@functools.partial(jax.jit, static_argnames="sweeps")  # one compilation per shape, also for eager callers
 def jacobi_eigenvalues(matrices: Array, *, sweeps: int = SWEEPS) -> jax.Array:
     """The eigenvalues of the symmetric part of each matrix by cyclic Jacobi sweeps, ascending.
 
     `matrices (..., D, D)` -> `(..., D)`, in the inputs' dtype.
     """
-    return _jacobi_eigenvalues(jnp.asarray(matrices), sweeps)
-
-
-@functools.partial(jax.jit, static_argnums=1)  # one compilation per shape, also for eager callers
-def _jacobi_eigenvalues(matrices: jax.Array, sweeps: int) -> jax.Array:
     dim = matrices.shape[-1]
     pairs = tuple(itertools.combinations(range(dim), 2))
 
@@ -93,6 +94,6 @@ def _jacobi_eigenvalues(matrices: jax.Array, sweeps: int) -> jax.Array:
             a = a.at[..., p, p].set(a_pp - t * a_pq).at[..., q, q].set(a_qq + t * a_pq)
         return a
 
-    symmetric = 0.5 * (matrices + jnp.swapaxes(matrices, -1, -2))
+    symmetric = symmetric_part(jnp, matrices)
     diagonalised = jax.lax.fori_loop(0, sweeps, sweep, symmetric) if pairs else symmetric
     return jnp.sort(jnp.diagonal(diagonalised, 0, -2, -1), axis=-1)

@@ -38,8 +38,12 @@ def test_float32_eigenvalues_agree_with_float64_lapack(dim, condition):
     computed = np.asarray(_jitted()(jnp.asarray(matrices)))
     assert computed.dtype == np.float32
     scale = np.max(np.abs(exact), axis=-1, keepdims=True)
-    # Measured: at most 4e-7 (LAPACK's float32 eigvalsh reaches 1.3e-6 on the same matrices).
-    assert np.max(np.abs(computed - exact) / scale) < 1e-6
+    # Measured: at most 4e-7 (LAPACK's float32 eigvalsh reaches 1.3e-6 on the same matrices);
+    # `pytest -s` prints both.
+    lapack = np.asarray(jnp.linalg.eigvalsh(jnp.asarray(matrices)))
+    error, lapack_error = (np.max(np.abs(values - exact) / scale) for values in (computed, lapack))
+    print(f"D = {dim}, condition {condition:.0e}: Jacobi {error:.2e}, LAPACK float32 {lapack_error:.2e}")
+    assert error < 1e-6
     assert np.all(np.diff(computed, axis=-1) >= 0)
 
 
