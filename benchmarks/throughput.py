@@ -220,13 +220,13 @@ def measure_iteration(task: Task, engine: str, batch: int, repeats: int) -> floa
     return statistics.median(times)
 
 
-def _numpy_command(task: Task, params: policy.IMogicParams, readings: Readings) -> np.ndarray:
+def numpy_command(task: Task, params: policy.IMogicParams, readings: Readings) -> np.ndarray:
     """The controls of one simulation: the policy's wrench through the task's maps, in NumPy."""
     observation = task.observe(readings)
     return np.asarray(task.command(readings, observation, policy.wrench(params, observation.s, observation.sd)))
 
 
-def _member(params: policy.IMogicParams, index: int) -> policy.IMogicParams:
+def float64_member(params: policy.IMogicParams, index: int) -> policy.IMogicParams:
     return policy.IMogicParams(*(np.asarray(leaf[index], np.float64) for leaf in params))
 
 
@@ -236,11 +236,11 @@ def mj_step_rollouts(task: Task, params, batch: int, horizon: int) -> None:
     data = mujoco.MjData(model)
     start = task.initial_qpos()
     for index in range(batch):
-        member = _member(params, index)
+        member = float64_member(params, index)
         mujoco.mj_resetData(model, data)
         data.qpos[:] = start
         for _ in range(horizon):
-            data.ctrl[:] = _numpy_command(task, member, readings_from_mjdata(model, data, task.site_id))
+            data.ctrl[:] = numpy_command(task, member, readings_from_mjdata(model, data, task.site_id))
             mujoco.mj_step(model, data, nstep=substeps)
 
 
@@ -250,13 +250,13 @@ def batch_rollouts(task: Task, params, batch: int, horizon: int) -> None:
     simulations = mujoco.batch.Batch(model, nsim=batch, nthread=os.cpu_count())
     reader = BatchReader(model, simulations, task.site_id, task.body_id)
     qpos, ctrl = simulations.bind("qpos"), simulations.bind("ctrl")
-    members = [_member(params, index) for index in range(batch)]
+    members = [float64_member(params, index) for index in range(batch)]
     simulations.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
     qpos[:] = task.initial_qpos()
     simulations.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
     for _ in range(horizon):
         readings = reader()
-        ctrl[:] = np.stack([_numpy_command(task, member, Readings(*(field[index] for field in readings)))
+        ctrl[:] = np.stack([numpy_command(task, member, Readings(*(field[index] for field in readings)))
                             for index, member in enumerate(members)])
         simulations.step(nstep=substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
 
@@ -401,7 +401,7 @@ def plot(rows: list[Row], path: Path, title: str) -> None:
     plt.close(figure)
 
 
-def _positive(text: str) -> int:
+def positive_integer(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
@@ -425,7 +425,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tasks", nargs="+", choices=TASK_NAMES, default=["block_task2", "peg_in_hole"])
     parser.add_argument("--engines", nargs="+", choices=ENGINES, default=list(ENGINES))
     parser.add_argument("--baselines", nargs="*", choices=BASELINES, default=list(BASELINES))
-    parser.add_argument("--batch", nargs="+", type=_positive, default=[15, 64, 256, 1024])
+    parser.add_argument("--batch", nargs="+", type=positive_integer, default=[15, 64, 256, 1024])
     parser.add_argument("--solver", nargs="+", choices=tuple(SOLVERS), default=["task"],
                         help="MJX's and Warp's constraint-solver settings (the native engine keeps the MJCF's)")
     parser.add_argument("--policies", nargs="*", default=[f"{name}={path}" for name, path in LEARNED.items()],
@@ -434,7 +434,7 @@ def main(argv: list[str] | None = None) -> None:
                              "fixtures' checkpoints); none: only the initial distribution")
     parser.add_argument("--passivity", nargs="+", choices=PASSIVITY_MODES, default=["tank"],
                         help="the engines' passivity layer: the gate on (tank) or the observer only (off)")
-    parser.add_argument("--repeats", type=_positive, default=3)
+    parser.add_argument("--repeats", type=positive_integer, default=3)
     parser.add_argument("--no-iterations", dest="iterations", action="store_false",
                         help="skip the seconds per ES iteration")
     parser.add_argument("--quick", action="store_true",

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -34,3 +36,26 @@ def test_bad_arguments_name_what_is_allowed():
         result = subprocess.run([sys.executable, "-m", "benchmarks.throughput", *arguments], cwd=REPO,
                                 capture_output=True, text=True, timeout=60)
         assert result.returncode == 2 and message in result.stderr, result.stderr
+
+
+def test_the_peg_geometry_variants_change_only_the_peg():
+    import mujoco
+
+    from benchmarks.peg_geometry import GEOMETRIES, peg_variant
+    from imogic_jax.tasks.peg import PegInHole
+
+    task = PegInHole()
+    variants = {geometry: peg_variant(task, geometry) for geometry in GEOMETRIES}
+    assert variants["prism"] is task
+    peg = task.model.geom("peg").id
+    for geometry, kind, size in (("cylinder", mujoco.mjtGeom.mjGEOM_CYLINDER, [0.024, 0.025]),
+                                 ("box", mujoco.mjtGeom.mjGEOM_BOX, [0.024, 0.024, 0.025])):
+        model = variants[geometry].model
+        assert model.geom_type[peg] == kind and np.allclose(model.geom_size[peg][: len(size)], size)
+        assert np.allclose(model.geom_pos[peg], task.model.geom_pos[peg])
+        assert model.opt.timestep == task.model.opt.timestep
+        others = np.arange(task.model.ngeom) != peg
+        assert np.array_equal(model.geom_type[others], task.model.geom_type[others])
+        assert task.model.geom_type[peg] == mujoco.mjtGeom.mjGEOM_MESH  # the task's own model is untouched
+    assert variants["no_contacts"].model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    assert not task.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT

@@ -37,10 +37,15 @@ SOLVER_KEYS = ("iterations", "ls_iterations", "cone")
 def solver_model(model: mujoco.MjModel, solver: Mapping[str, Any]) -> mujoco.MjModel:
     """`model` with the constraint-solver settings `solver` (`Task.mjx_solver`); itself if none.
 
+    A model with contacts disabled (a task's `contacts=False`) gets pyramidal cones: without
+    contacts the cone changes nothing, and MJX 4.2.0's elliptic-cone solver fails to trace on a
+    model without contacts (it indexes with an empty float array).
+
     Raises:
         ValueError: an unknown key, a count below 1, or an unknown cone.
     """
-    if not solver:
+    no_contacts = bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    if not solver and not no_contacts:
         return model
     reject_unknown(solver, SOLVER_KEYS, "MJX solver setting")
     changed = copy.deepcopy(model)
@@ -51,6 +56,8 @@ def solver_model(model: mujoco.MjModel, solver: Mapping[str, Any]) -> mujoco.MjM
     if "cone" in solver:
         require(solver["cone"] in CONES, "mjx_solver.cone", solver["cone"], f"one of {tuple(CONES)}")
         changed.opt.cone = CONES[solver["cone"]]
+    if no_contacts:
+        changed.opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     return changed
 
 

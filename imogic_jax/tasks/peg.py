@@ -19,7 +19,7 @@ import numpy as np
 
 from imogic_jax.arrays import Array
 from imogic_jax.passivity import HoldModel
-from imogic_jax.policy import namespace
+from imogic_jax.policy import IMogicParams, namespace
 from imogic_jax.tasks import operational_space
 from imogic_jax.tasks.base import Observation, Readings, Task, Timing
 from imogic_jax.tasks.rewards import RewardWeights, final_factor, force_cost, log_shaped_cost
@@ -163,6 +163,26 @@ class PegInHole(Task):
             response=0.5 * period**2 * solve(jacobian.T),
             jacobian=jacobian,
             torque_offset=null_space,
+        )
+
+    def axis_spring_damper(self, translation, rotation: float) -> IMogicParams:
+        """A fixed spring-damper about the goal (K = 0), the scripted policy of the contact tests.
+
+        S0 = diag(translation (3,), N/m; rotation x 3, N m/rad) and D0 critically damped per axis
+        for the apparent inertia 1 / (Lambda^-1)_ii at the start (the inertia a force along axis i
+        meets; Lambda_ii overstates it, and its critical damping exceeds the 100 Hz hold's limit).
+        Laterally stiff, vertically soft springs insert the peg; an isotropic one lands it on the
+        rim (docs/tasks.md).
+        """
+        stiffness = np.array([*translation, rotation, rotation, rotation], np.float64)
+        apparent = 1.0 / np.diag(np.linalg.inv(self.start_observation().inertia))
+        return IMogicParams(
+            base_stiffness=np.diag(stiffness).astype(np.float32),
+            base_damping=np.diag(2.0 * np.sqrt(stiffness * apparent)).astype(np.float32),
+            stiffness=np.zeros((0, 6, 6), np.float32),
+            damping=np.zeros((0, 6, 6), np.float32),
+            attractors=np.zeros((0, 6), np.float32),
+            sharpness=np.zeros((0,), np.float32),
         )
 
     def _jacobian(self, readings: Readings, observation: Observation) -> Array:

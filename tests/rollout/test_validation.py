@@ -1,6 +1,7 @@
 """Bad input is refused where it enters, with a message that says what would be right."""
 
 import jax
+import mujoco
 import numpy as np
 import pytest
 
@@ -117,3 +118,18 @@ def test_mjx_solver_settings_apply_to_a_copy_and_bad_ones_are_named(point_mass_t
                               ({"tolerance": 1e-9}, "unknown MJX solver setting")):
         with pytest.raises(ValueError, match=message):
             solver_model(block.model, settings)
+
+
+def test_a_model_without_contacts_gets_pyramidal_cones_and_traces_on_mjx():
+    """MJX 4.2.0's elliptic solver fails to trace without contacts; the cone changes nothing there."""
+    from mujoco import mjx
+
+    from imogic_jax.rollout.mjx_engine import solver_model
+    from imogic_jax.tasks import make_task
+
+    free = make_task("peg_in_hole", contacts=False)
+    assert free.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC  # the task's own model keeps the MJCF's
+    changed = solver_model(free.model, free.mjx_solver)
+    assert changed.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    model = mjx.put_model(changed)
+    jax.eval_shape(mjx.step, model, mjx.make_data(model))

@@ -34,19 +34,8 @@ INSERTING = ("lateral_1000", "lateral_2000")
 
 
 def spring_damper(task, translation, rotation) -> policy.IMogicParams:
-    """K = 0: S0 = diag(translation, rotation x 3) and D0 critically damped per axis for the
-    apparent inertia 1 / (Lambda^-1)_ii at the start (the inertia a force along axis i meets;
-    Lambda_ii overstates it and its critical damping exceeds the 100 Hz hold's limit)."""
-    stiffness = np.array([*translation, rotation, rotation, rotation])
-    apparent = 1.0 / np.diag(np.linalg.inv(task.start_observation().inertia))
-    return policy.IMogicParams(
-        base_stiffness=jnp.asarray(np.diag(stiffness), jnp.float32),
-        base_damping=jnp.asarray(np.diag(2.0 * np.sqrt(stiffness * apparent)), jnp.float32),
-        stiffness=jnp.zeros((0, 6, 6)),
-        damping=jnp.zeros((0, 6, 6)),
-        attractors=jnp.zeros((0, 6)),
-        sharpness=jnp.zeros((0,)),
-    )
+    """The task's scripted spring-damper (`PegInHole.axis_spring_damper`) as JAX arrays."""
+    return jax.tree.map(jnp.asarray, task.axis_spring_damper(translation, rotation))
 
 
 def make_controller(task):
