@@ -58,8 +58,8 @@ def jit_split(function: Callable[..., Any], mesh: jax.sharding.Mesh | None, *, n
     Each device runs `function` on its consecutive rows (`jax.shard_map`): the rows must divide
     over the devices (`padded_size`), and every result must lead with the batch axis. The first
     `num_split` arguments are split, the `num_replicated` after them go whole to every device.
-    The shardings are declared, so inputs from anywhere (NumPy, one device, the last call's
-    results) run the same compiled program.
+    The shardings are declared and every input is put in place before the call, so inputs from
+    anywhere (NumPy, one device, the last call's results) run the same compiled program.
     Without a mesh, `jax.jit(function)`. `jit_options` go to `jax.jit` (e.g. `donate_argnums`).
     """
     if mesh is None:
@@ -75,4 +75,11 @@ def jit_split(function: Callable[..., Any], mesh: jax.sharding.Mesh | None, *, n
                              check_vma=False)(*args)
 
     in_shardings = (rows,) * num_split + (whole,) * num_replicated
-    return jax.jit(split, in_shardings=in_shardings, out_shardings=rows, **jit_options)
+    program = jax.jit(split, in_shardings=in_shardings, out_shardings=rows, **jit_options)
+
+    def placed(*args):
+        # jit refuses an input committed elsewhere (e.g. to one device, as a loaded program's
+        # results are, `program_cache`); putting it in place first moves it (a no-op when it is).
+        return program(*jax.device_put(args, in_shardings))
+
+    return placed

@@ -34,6 +34,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
+from imogic_jax import program_cache
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.devices import jit_split
 from imogic_jax.rollout.packing import Packing
@@ -149,9 +150,17 @@ class NativeRollout:
 
         self._build_layouts = layouts
         self._packings: dict[tuple[int, ...], tuple[Packing, Packing]] = {}
-        self._compiled_step = jit_split(step, mesh, num_split=4, num_replicated=1, donate_argnums=(2, 3))
-        self._start = jax.jit(start)
-        self._summary = jax.jit(summary)
+        if mesh is None:  # the programs are kept between processes: a warm run traces none of them
+            built_from = program_cache.fingerprint(type(task).__qualname__, vars(task), layer, num_rollouts, horizon,
+                                                   decimation, group_size)
+            self._compiled_step = program_cache.cached_program(step, name="native.step", closure=built_from,
+                                                               donate_argnums=(2, 3))
+            self._start = program_cache.cached_program(start, name="native.start", closure=built_from)
+            self._summary = program_cache.cached_program(summary, name="native.summary", closure=built_from)
+        else:
+            self._compiled_step = jit_split(step, mesh, num_split=4, num_replicated=1, donate_argnums=(2, 3))
+            self._start = jax.jit(start)
+            self._summary = jax.jit(summary)
 
     def _layouts(self, params: IMogicParams) -> tuple[Packing, Packing]:
         """The packings of the carried state and of a record for parameters of this K, built once per K."""

@@ -19,7 +19,6 @@ from imogic_jax import policy
 from imogic_jax.rollout import Layer, RolloutFn, Rollouts, make_rollout
 from imogic_jax.rollout.step import DEFAULT_LAYER
 from imogic_jax.tasks import Task
-from imogic_jax.training import figures, video
 from imogic_jax.training.config import TrainConfig
 from imogic_jax.training.records import SUMMARY_FILE, device_description, read_metrics, versions
 
@@ -233,6 +232,8 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
         draw_figures(run_dir / FIGURES_DIR, task, metrics_by_seed[config.seed], metrics_by_seed, deploy, rollouts,
                      first=_load_first_iteration(run_dir))
     if config.video:
+        from imogic_jax.training import video  # MuJoCo's renderer: only runs with a video load it
+
         video.render_rollout(task.model, np.asarray(rollouts.qpos[0]), run_dir / FIGURES_DIR / "rollout.gif",
                              fps=round(1.0 / task.timing.control_dt), camera="overview")
     summary = run_summary(config, metrics_by_seed, evaluate_deployed(rollouts, config.deploy, certificate),
@@ -255,6 +256,8 @@ def draw_figures(directory: Path, task: Task, first_seed_records: list[dict[str,
         rollouts: `rollouts_from_starts` of `deploy`.
         first: the first iteration's rollout 0 (s, V, params) from `save_first_iteration`, or None.
     """
+    from imogic_jax.training import figures  # matplotlib takes 0.4 s to import: only runs with figures pay it
+
     directory = Path(directory)
     dt = task.timing.control_dt
     figures.save(figures.learning_curve(metrics_by_seed), directory / "learning_curve.png")

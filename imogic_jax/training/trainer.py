@@ -23,6 +23,7 @@ import numpy as np
 from imogic_jax import hold, policy, search
 from imogic_jax.deployment import CheckpointError, certify, params_to_json, task_hold_record
 from imogic_jax.initialization import hold_spec, initial_search_state
+from imogic_jax.program_cache import cached_program
 from imogic_jax.rollout import Layer, RolloutFn, Rollouts, make_rollout
 from imogic_jax.tasks import Task, make_task
 from imogic_jax.training import artifacts, distributed
@@ -114,6 +115,16 @@ def deploy_params(config: TrainConfig, state: search.SearchState) -> policy.IMog
     """
     first_seed = jax.tree.map(lambda leaf: leaf[0], state)
     return search.mean_params(first_seed) if config.deploy == "mean" else first_seed.best_params
+
+
+def _certified_members(population: policy.IMogicParams, spec: hold.HoldSpec) -> Any:
+    """Whether each member of `population` ((P, ...) leaves) passes the hold certificate, (P,)."""
+    return jax.vmap(lambda member: hold.certificate(member, spec).certified)(population)
+
+
+def _on_device(tree: Any) -> Any:
+    """`tree`'s leaves committed to this process's first device."""
+    return jax.device_put(tree, jax.local_devices()[0])
 
 
 def _stack(trees: list[Any]) -> Any:
@@ -213,11 +224,11 @@ class Trainer:
         self.num_local = len(self.local_seeds)
         self.layer = Layer.from_mode(config.passivity, config.tank_capacity)
         self.initial_qpos = np.tile(self.task.initial_qpos(), (self.num_local * config.num_samples, 1))
-        self._ask = jax.jit(jax.vmap(search.ask, in_axes=(0, 0, None)))
-        self._tell = jax.jit(jax.vmap(search.tell, in_axes=(0, 0, 0, None)))
-        self._stable = jax.jit(jax.vmap(policy.is_stable))
-        spec = self.hold_spec
-        self._certified = None if spec is None else jax.jit(jax.vmap(lambda p: hold.certificate(p, spec).certified))
+        # Traced once per machine and code version, then loaded (program_cache).
+        self._ask = cached_program(jax.vmap(search.ask, in_axes=(0, 0, None)), name="trainer.ask")
+        self._tell = cached_program(jax.vmap(search.tell, in_axes=(0, 0, 0, None)), name="trainer.tell")
+        self._stable = cached_program(jax.vmap(policy.is_stable), name="trainer.is_stable")
+        self._certified = cached_program(_certified_members, name="trainer.certified")
         self._hold_record: dict[str, Any] | None = None
         self.checkpointer = Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
         try:  # last: on a robot it starts the session, which close() ends
@@ -248,8 +259,12 @@ class Trainer:
 
     # -- state ---------------------------------------------------------------------------------
     def fresh_state(self) -> search.SearchState:
-        """Every seed's initial search state, stacked (leading axis num_seeds)."""
-        return _stack([initial_state(self.config, self.task, self.hold_spec)] * self.num_local)
+        """Every seed's initial search state, stacked (leading axis num_seeds), on the default device.
+
+        Committed to it as `tell`'s results are, so that the first `ask` runs the program later
+        ones run (a saved program loads once per input signature: `program_cache`).
+        """
+        return _on_device(_stack([initial_state(self.config, self.task, self.hold_spec)] * self.num_local))
 
     def meta(self, state: search.SearchState, population: policy.IMogicParams | None = None,
              returns: np.ndarray | None = None) -> dict[str, Any]:
@@ -329,7 +344,7 @@ class Trainer:
                 f"resume: checkpoint {self.checkpointer.directory / str(latest)} holds a search state that "
                 f"could sample unstable parameters ({error}); refusing it"
             ) from error
-        return state, latest
+        return _on_device(state), latest
 
     # -- one iteration --------------------------------------------------------------------------
     def iteration_keys(self, iteration: int) -> jax.Array:
@@ -358,8 +373,8 @@ class Trainer:
         if violations.any():
             raise RuntimeError(f"iteration {iteration + 1}: {int(violations.sum())} sampled parameter sets violate "
                                "eq. (6); nothing was rolled out (a corrupted search state?)")
-        uncertified = (np.full(self.num_local, -1) if self._certified is None else
-                       np.asarray(~self._certified(flat)).reshape(self.num_local, -1).sum(axis=1))
+        uncertified = (np.full(self.num_local, -1) if self.hold_spec is None else
+                       np.asarray(~self._certified(flat, self.hold_spec)).reshape(self.num_local, -1).sum(axis=1))
         if self.config.stability == "hold" and uncertified.any():
             raise RuntimeError(f"iteration {iteration + 1}: {int(uncertified.sum())} sampled parameter sets fail the "
                                "hold certificate; nothing was rolled out (a corrupted search state?)")

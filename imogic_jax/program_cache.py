@@ -1,0 +1,154 @@
+"""Traced programs kept on disk between processes (`jax.export`), so a warm run skips tracing.
+
+JAX's persistent compilation cache (`runtime.configure_runtime`) saves XLA's compilation, but
+every process still traces and lowers each program to find its cache key: on a 2-core CPU about
+1.5 s for the certified sampler alone in a paper-scale training. `cached_program(function)` is
+`jax.jit(function)` that, on the first call with given argument shapes, either loads the program
+a previous process exported (deserialising takes milliseconds) or traces, exports and saves it.
+The loaded program is the same StableHLO, so it computes the same bits as tracing anew (tests:
+`tests/test_program_cache.py`).
+
+A saved program is found by a SHA-256 key over everything a trace can depend on:
+
+- the function's name and the argument tree (structure with its static nodes, e.g. a
+  `SearchConfig`; every leaf's shape and dtype);
+- the source of the whole `imogic_jax` package, its assets included: an edit makes new keys;
+- the versions of Python, jax, jaxlib, numpy, scipy and mujoco, the backend and device count, and
+  the JAX settings that change a trace (x64, the default matmul precision).
+
+So `function` must be a pure function of its arguments and the package's code: it must not close
+over arrays or other values made at run time (pass them as arguments). Programs live under
+`program_dir()` (beside JAX's cache). Set `IMOGIC_JAX_PROGRAM_CACHE=0` to trace every time. A
+file that cannot be read is exported anew; a program that cannot be exported (a custom call JAX
+does not serialise, no `flatbuffers`) is traced and compiled as plain `jax.jit`, with a warning.
+"""
+
+import functools
+import hashlib
+import importlib.metadata
+import logging
+import os
+import pickle
+import platform
+import tempfile
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from imogic_jax.runtime import cache_dir
+
+_PACKAGE = Path(__file__).resolve().parent
+_VERSIONED = ("jax", "jaxlib", "numpy", "scipy", "mujoco")
+_SETTINGS = ("jax_enable_x64", "jax_default_matmul_precision")
+_log = logging.getLogger(__name__)
+
+
+def program_dir() -> Path:
+    """Where the exported programs are kept: `programs/` in the compilation cache's directory."""
+    return Path(cache_dir()) / "programs"
+
+
+def enabled() -> bool:
+    """False when $IMOGIC_JAX_PROGRAM_CACHE is 0 (every program is traced anew)."""
+    return os.environ.get("IMOGIC_JAX_PROGRAM_CACHE", "1") != "0"
+
+
+@functools.cache
+def source_fingerprint() -> str:
+    """SHA-256 of every file of the installed `imogic_jax` package (sources and assets)."""
+    digest = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*")):
+        if path.is_file() and "__pycache__" not in path.parts:
+            digest.update(str(path.relative_to(_PACKAGE)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+@functools.cache
+def _environment() -> bytes:
+    versions = [importlib.metadata.version(name) for name in _VERSIONED]
+    return repr((platform.python_version(), versions, jax.default_backend(), jax.device_count())).encode()
+
+
+def program_key(name: str, in_tree: Any, avals: tuple) -> str:
+    """The key of `name`'s program for an argument tree and its leaves' (shape, dtype, weak type)."""
+    digest = hashlib.sha256()
+    for part in (name.encode(), pickle.dumps(in_tree), repr(avals).encode(), source_fingerprint().encode(),
+                 _environment(), repr([getattr(jax.config, setting) for setting in _SETTINGS]).encode()):
+        digest.update(len(part).to_bytes(8, "little"))
+        digest.update(part)
+    return digest.hexdigest()
+
+
+def _aval(leaf: Any) -> tuple:
+    aval = jax.typeof(leaf)
+    return aval.shape, str(aval.dtype), aval.weak_type
+
+
+def cached_program(function: Callable, *, name: str, closure: bytes = b"",
+                   donate_argnums: int | tuple[int, ...] = ()) -> Callable:
+    """`jax.jit(function)` with its traced program kept between processes (module docstring).
+
+    The result is a `jax.jit` function: when JAX traces it for a new argument signature, it
+    loads the saved program of `function` for that signature, or traces, exports and saves one,
+    and calls it. Committed and uncommitted inputs (a previous call's results against fresh host
+    or `jnp` values) are separate signatures, each loading its executable once.
+
+    Args:
+        function: a pure function of pytrees of arrays, whose trace depends on nothing but its
+            arguments, the package's code and `closure`.
+        name: what identifies it among the saved programs (and in the file names).
+        closure: bytes that fingerprint whatever else `function` closes over (`fingerprint`),
+            e.g. the task and settings an engine's step is built from.
+        donate_argnums: as `jax.jit`'s.
+    """
+    if not enabled():
+        return jax.jit(function, donate_argnums=donate_argnums)
+
+    def saved_or_exported(*args):
+        leaves, in_tree = jax.tree.flatten(args)
+        avals = tuple(map(_aval, leaves))
+        path = program_dir() / f"{name}-{program_key(name + closure.hex(), in_tree, avals)}.bin"
+        try:
+            try:
+                exported, out_tree = _read(path)
+            except Exception:  # noqa: BLE001 (absent, or a file that does not load: made anew)
+                exported, out_tree = _export(function, leaves, in_tree, path)
+        except Exception as error:  # noqa: BLE001 (a cache: any failure falls back to tracing)
+            warnings.warn(f"{name}: traced in this process, not kept on disk ({type(error).__name__}: {error})",
+                          stacklevel=2)
+            return function(*args)
+        return jax.tree.unflatten(out_tree, exported.call(*leaves))
+
+    saved_or_exported.__name__ = name.rpartition(".")[2]
+    return jax.jit(saved_or_exported, donate_argnums=donate_argnums)
+
+
+def fingerprint(*values: Any) -> bytes:
+    """SHA-256 of `values` pickled (NumPy arrays, MjModels, dataclasses and tuples of them)."""
+    return hashlib.sha256(pickle.dumps(values)).digest()
+
+
+def _export(function: Callable, leaves: list, in_tree: Any, path: Path) -> tuple[Any, Any]:
+    box: dict[str, Any] = {}
+
+    def flat(*flat_leaves):
+        out_leaves, box["out_tree"] = jax.tree.flatten(function(*jax.tree.unflatten(in_tree, flat_leaves)))
+        return out_leaves
+
+    shapes = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, weak_type=jax.typeof(leaf).weak_type) for leaf in leaves]
+    exported = jax.export.export(jax.jit(flat))(*shapes)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as file:  # whole files only
+        pickle.dump((bytes(exported.serialize()), box["out_tree"]), file)
+    os.replace(file.name, path)
+    _log.debug("exported %s", path)
+    return exported, box["out_tree"]
+
+
+def _read(path: Path) -> tuple[Any, Any]:
+    serialized, out_tree = pickle.loads(path.read_bytes())
+    return jax.export.deserialize(bytearray(serialized)), out_tree
