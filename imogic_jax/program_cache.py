@@ -12,12 +12,14 @@ A saved program is found by a SHA-256 key over everything a trace can depend on:
 
 - the function's name and the argument tree (structure with its static nodes, e.g. a
   `SearchConfig`; every leaf's shape and dtype);
+- a fingerprint of what the function closes over, where it closes over more than the package's
+  code (`closure`: an engine's task, layer and sizes);
 - the source of the whole `imogic_jax` package, its assets included: an edit makes new keys;
 - the versions of Python, jax, jaxlib, numpy, scipy and mujoco, the backend and device count, and
   the JAX settings that change a trace (x64, the default matmul precision).
 
-So `function` must be a pure function of its arguments and the package's code: it must not close
-over arrays or other values made at run time (pass them as arguments). Programs live under
+So `function` must be a pure function of its arguments, the package's code and what `closure`
+fingerprints: any other value made at run time must be passed as an argument. Programs live under
 `program_dir()` (beside JAX's cache). Set `IMOGIC_JAX_PROGRAM_CACHE=0` to trace every time. A
 file that cannot be read is exported anew; a program that cannot be exported (a custom call JAX
 does not serialise, no `flatbuffers`) is traced and compiled as plain `jax.jit`, with a warning.
@@ -30,6 +32,7 @@ import logging
 import os
 import pickle
 import platform
+import sys
 import tempfile
 import warnings
 from collections.abc import Callable
@@ -130,6 +133,22 @@ def cached_program(function: Callable, *, name: str, closure: bytes = b"",
 def fingerprint(*values: Any) -> bytes:
     """SHA-256 of `values` pickled (NumPy arrays, MjModels, dataclasses and tuples of them)."""
     return hashlib.sha256(pickle.dumps(values)).digest()
+
+
+def class_fingerprint(cls: type) -> bytes:
+    """SHA-256 of the source files of `cls` and its bases.
+
+    So a task defined outside the package (a user's subclass) changes its programs' keys when its
+    code changes.
+    """
+    digest = hashlib.sha256()
+    for base in cls.__mro__:
+        module = sys.modules.get(base.__module__)
+        path = getattr(module, "__file__", None)
+        digest.update(f"{base.__module__}.{base.__qualname__}".encode())
+        if path is not None and Path(path).is_file():
+            digest.update(Path(path).read_bytes())
+    return digest.digest()
 
 
 def _export(function: Callable, leaves: list, in_tree: Any, path: Path) -> tuple[Any, Any]:

@@ -89,3 +89,20 @@ def test_donation_and_the_closure_fingerprint(program_dir):
     assert len(list(program_dir.glob("add-*.bin"))) == 2  # what the function closes over is part of the key
     assert program_cache.fingerprint(np.arange(3)) == program_cache.fingerprint(np.arange(3))
     assert program_cache.fingerprint(np.arange(3)) != program_cache.fingerprint(np.arange(4))
+
+
+def test_a_class_fingerprint_follows_its_code_and_its_bases(tmp_path, monkeypatch):
+    import importlib
+    import sys
+
+    module = tmp_path / "user_task.py"
+    module.write_text("from imogic_jax.tasks.peg import PegInHole\n\nclass MyPeg(PegInHole):\n    gain = 1.0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    first = program_cache.class_fingerprint(importlib.import_module("user_task").MyPeg)
+    module.write_text("from imogic_jax.tasks.peg import PegInHole\n\nclass MyPeg(PegInHole):\n    gain = 2.0\n")
+    del sys.modules["user_task"]
+    assert program_cache.class_fingerprint(importlib.import_module("user_task").MyPeg) != first
+    from imogic_jax.tasks.peg import PegInHole
+
+    assert program_cache.class_fingerprint(PegInHole) == program_cache.class_fingerprint(PegInHole)
+    assert program_cache.class_fingerprint(PegInHole) != first

@@ -151,8 +151,8 @@ class NativeRollout:
         self._build_layouts = layouts
         self._packings: dict[tuple[int, ...], tuple[Packing, Packing]] = {}
         if mesh is None:  # the programs are kept between processes: a warm run traces none of them
-            built_from = program_cache.fingerprint(type(task).__qualname__, vars(task), layer, num_rollouts, horizon,
-                                                   decimation, group_size)
+            built_from = program_cache.class_fingerprint(type(task)) + program_cache.fingerprint(
+                vars(task), layer, num_rollouts, horizon, decimation, group_size)
             self._compiled_step = program_cache.cached_program(step, name="native.step", closure=built_from,
                                                                donate_argnums=(2, 3))
             self._start = program_cache.cached_program(start, name="native.start", closure=built_from)
