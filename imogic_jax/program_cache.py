@@ -16,13 +16,16 @@ A saved program is found by a SHA-256 key over everything a trace can depend on:
   code (`closure`: an engine's task, layer and sizes);
 - the source of the whole `imogic_jax` package, its assets included: an edit makes new keys;
 - the versions of Python, jax, jaxlib, numpy, scipy and mujoco, the backend and device count, and
-  the JAX settings that change a trace (x64, the default matmul precision).
+  the JAX settings that change a trace (x64, the matmul precision, the PRNG implementation,
+  dtype and rank promotion).
 
 So `function` must be a pure function of its arguments, the package's code and what `closure`
-fingerprints: any other value made at run time must be passed as an argument. Programs live under
-`program_dir()` (beside JAX's cache). Set `IMOGIC_JAX_PROGRAM_CACHE=0` to trace every time. A
-file that cannot be read is exported anew; a program that cannot be exported (a custom call JAX
-does not serialise, no `flatbuffers`) is traced and compiled as plain `jax.jit`, with a warning.
+fingerprints: any other value made at run time must be passed as an argument, and module state
+changed at run time (a test's monkeypatch) is not seen by a program loaded from disk. Programs
+live under `program_dir()` (beside JAX's cache); `IMOGIC_JAX_PROGRAM_CACHE=0` traces every
+time. A file that cannot be read is exported anew; a program that cannot be exported (a custom
+call JAX does not serialise, no `flatbuffers`) is traced and compiled as plain `jax.jit`, with
+a warning.
 """
 
 import functools
@@ -45,7 +48,8 @@ from imogic_jax.runtime import cache_dir
 
 _PACKAGE = Path(__file__).resolve().parent
 _VERSIONED = ("jax", "jaxlib", "numpy", "scipy", "mujoco")
-_SETTINGS = ("jax_enable_x64", "jax_default_matmul_precision")
+_SETTINGS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_default_prng_impl", "jax_threefry_partitionable",
+             "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion", "jax_enable_custom_prng")
 _log = logging.getLogger(__name__)
 
 

@@ -49,6 +49,8 @@ def test_shapes_static_structure_and_dtypes_make_new_keys():
     assert program_cache.program_key("ask", jax.tree.structure((other_state, params)), avals) != key
     as_double = tuple((shape, "float64" if dtype == "float32" else dtype, weak) for shape, dtype, weak in avals)
     assert program_cache.program_key("ask", tree, as_double) != key
+    with jax.numpy_rank_promotion("raise"):  # a JAX setting that changes what a trace accepts
+        assert program_cache.program_key("ask", tree, avals) != key
 
 
 def test_a_bad_file_is_exported_anew_and_disabling_traces_every_time(program_dir, monkeypatch):
