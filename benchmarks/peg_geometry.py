@@ -55,7 +55,8 @@ GEOMETRIES = ("prism", "cylinder", "box", "no_contacts")
 SCRIPTED = {"lateral_1000": ((1000.0, 1000.0, 50.0), 20.0, True),
             "lateral_2000": ((2000.0, 2000.0, 100.0), 20.0, True),
             "isotropic_1000": ((1000.0, 1000.0, 1000.0), 20.0, False)}
-_PEG_SIZE = {"cylinder": (mujoco.mjtGeom.mjGEOM_CYLINDER, [0.024, 0.025, 0.0]),
+# The primitives (MuJoCo type, size) of the same extent as the prism: radius or half-width 24 mm, 50 mm long.
+_PRIMITIVES = {"cylinder": (mujoco.mjtGeom.mjGEOM_CYLINDER, [0.024, 0.025, 0.0]),
              "box": (mujoco.mjtGeom.mjGEOM_BOX, [0.024, 0.024, 0.025])}
 
 
@@ -67,7 +68,7 @@ def peg_variant(task: PegInHole, geometry: str) -> PegInHole:
         return PegInHole(timestep=float(task.model.opt.timestep), contacts=False)
     spec = mujoco.MjSpec.from_file(str(ASSET))
     peg = spec.geom("peg")
-    peg.type, peg.size = _PEG_SIZE[geometry]
+    peg.type, peg.size = _PRIMITIVES[geometry]
     peg.meshname = ""  # else MuJoCo fits the primitive to the mesh's inertia
     variant = copy.copy(task)
     variant.model = spec.compile()
