@@ -80,10 +80,13 @@ def _environment() -> bytes:
     return repr((platform.python_version(), versions, jax.default_backend(), jax.device_count())).encode()
 
 
-def program_key(name: str, in_tree: Any, avals: tuple) -> str:
-    """The key of `name`'s program for an argument tree and its leaves' (shape, dtype, weak type)."""
+def program_key(name: str, in_tree: Any, avals: tuple, closure: bytes = b"") -> str:
+    """The key of `name`'s program for an argument tree and its leaves' (shape, dtype, weak type).
+
+    `closure` fingerprints what the function closes over beyond the package's code.
+    """
     digest = hashlib.sha256()
-    for part in (name.encode(), pickle.dumps(in_tree), repr(avals).encode(), source_fingerprint().encode(),
+    for part in (name.encode(), closure, pickle.dumps(in_tree), repr(avals).encode(), source_fingerprint().encode(),
                  _environment(), repr([getattr(jax.config, setting) for setting in _SETTINGS]).encode()):
         digest.update(len(part).to_bytes(8, "little"))
         digest.update(part)
@@ -118,7 +121,7 @@ def cached_program(function: Callable, *, name: str, closure: bytes = b"",
     def saved_or_exported(*args):
         leaves, in_tree = jax.tree.flatten(args)
         avals = tuple(map(_aval, leaves))
-        path = program_dir() / f"{name}-{program_key(name + closure.hex(), in_tree, avals)}.bin"
+        path = program_dir() / f"{name}-{program_key(name, in_tree, avals, closure)}.bin"
         try:
             try:
                 exported, out_tree = _read(path)
