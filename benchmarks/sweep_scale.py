@@ -28,13 +28,12 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import numpy as np
 
 from benchmarks.training_runs import machine, train_in_subprocess, write_outputs
 from imogic_jax.cli.train import compose_config
 from imogic_jax.runtime import configure_runtime
 from imogic_jax.tasks import TASK_NAMES
-from imogic_jax.training.trainer import Trainer, _merge_seeds
+from imogic_jax.training.trainer import Trainer, merge_seeds
 
 PHASES = ("ask", "guards", "rollouts", "tell", "records")
 
@@ -69,17 +68,14 @@ def by_phase(task: str, backend: str, num_seeds: int, iterations: int) -> dict[s
             state = trainer.fresh_state()
             for iteration in range(iterations + 1):
                 spent: dict[str, float] = {}
-                spent["ask"], (population, state) = _timed(
-                    lambda s=state, i=iteration: trainer._ask(trainer.iteration_keys(i), s, trainer.search_params))
-                flat = _merge_seeds(population)
-                guards = [trainer._stable] + ([] if trainer._certified is None else [trainer._certified])
-                spent["guards"], _ = _timed(lambda f=flat, g=guards: [np.asarray(guard(f)) for guard in g])
+                spent["ask"], (population, state) = _timed(lambda s=state, i=iteration: trainer.ask(s, i))
+                flat = merge_seeds(population)
+                spent["guards"], (violations, uncertified) = _timed(lambda f=flat, i=iteration: trainer.guard(f, i))
                 spent["rollouts"], rollouts = _timed(lambda f=flat: trainer.engine(f, trainer.initial_qpos))
-                returns = rollouts.total_return.reshape(trainer.num_local, -1)
                 spent["tell"], (state, metrics) = _timed(
-                    lambda p=population, r=returns, s=state: trainer._tell(p, r, s, trainer.search_params))
-                metrics = {**jax.device_get(metrics), "stability_violations": np.zeros(num_seeds, int),
-                           "certificate_violations": np.zeros(num_seeds, int)}
+                    lambda p=population, r=rollouts, s=state: trainer.tell(p, r, s))
+                metrics = {**jax.device_get(metrics), "stability_violations": violations,
+                           "certificate_violations": uncertified}
                 spent["records"], _ = _timed(lambda m=metrics, r=rollouts, i=iteration:
                                              [json.dumps(x) for x in trainer.iteration_records(m, r, i + 1, 0.0)])
                 if iteration:  # the first compiles

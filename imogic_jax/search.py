@@ -36,7 +36,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from imogic_jax.arrays import Array
 from imogic_jax.distributions import entropy_gamma, wishart_entropy, wishart_sample
 from imogic_jax.hold import HoldSpec, certificate
 from imogic_jax.impedance_design import structured_critical_damping
@@ -74,8 +73,8 @@ class SearchConfig:
             (`imogic_jax.hold`) at `SearchParams.hold`, by rejection (exact samples of the
             distribution restricted to the certified set), and the distribution's mean stays
             certified; "continuous": eq. (6) only, the paper's sampler.
-        max_draw_rounds: the rejection's cap: after this many rounds of draws without a
-            certified set for every member, `ask` marks the state exhausted (the trainer stops).
+        max_draw_rounds: the rejection's cap: after this many rounds of N_s draws without N_s
+            certified sets, `ask` marks the state exhausted (the trainer stops).
         rounds_per_step: how many rounds of the rejection `ask` draws and checks at once (one
             vmapped step of its loop). Speed only: the population and the draws are the same
             for every value. On a GPU, where a round is one short launch over the batch, several
@@ -498,10 +497,14 @@ def ask(
     """Samples a population from q(theta | Phi), eq. (8) (Alg. 1 line 4).
 
     With `stability="continuous"` every member is one draw of the distribution. With "hold"
-    each member keeps drawing until its draw passes the hold certificate at `params.hold`
-    (rejection sampling: every member is an exact sample of the distribution restricted to the
-    certified set, and the acceptance rate estimates that set's probability). Round 0 draws
-    with `key` itself, so a population that needs no redraw equals the continuous sampler's.
+    rounds of N_s draws are made until N_s of them pass the hold certificate at `params.hold`,
+    and the population is the first N_s that pass, in draw order (rejection sampling: the
+    members are independent exact samples of the distribution restricted to the certified set,
+    and N_s over the draws up to the last member estimates that set's probability). The draws
+    are pooled: a round's certified draws fill any members still open, so a population needs
+    about 1 / p rounds at acceptance p, not the ln(N_s) / p or so that the slowest of N_s
+    members drawing alone would. Round 0 draws with `key` itself, so a population that needs no
+    redraw equals the continuous sampler's.
 
     Args:
         key: a PRNG key; round r > 0 of the rejection draws with fold_in(key, r).
@@ -512,8 +515,8 @@ def ask(
         `IMogicParams` with a leading `(N_s,)` axis: base_stiffness, base_damping
         `(N_s, D, D)`, stiffness, damping `(N_s, K, D, D)`, attractors `(N_s, K, D)`, sharpness
         `(N_s, K)`; every member passes `policy.is_stable` (and with "hold", the certificate).
-        The state, with `draws` (the candidates drawn) and `exhausted` (the cap was hit: the
-        members without a certified draw are NaN, which every check refuses).
+        The state, with `draws` (the candidates drawn up to the last member's) and `exhausted`
+        (the cap was hit: the members left open are NaN, which every check refuses).
     """
     config = state.config
     num = config.num_samples
@@ -522,37 +525,38 @@ def ask(
         return first, state._replace(draws=jnp.asarray(num, jnp.int32), exhausted=jnp.asarray(False))
     spec = _hold_spec(params)
     certified = jax.vmap(lambda member: certificate(member, spec).certified)
-    members = jnp.arange(num)
+
+    def admit(population, filled, draws, candidates, passes, drawn) -> tuple[IMogicParams, jax.Array, jax.Array]:
+        # The certified candidates (leaves (C, ...), passes (C,), in draw order) fill the members
+        # not yet filled, in order; `draws` counts the candidates up to the one that fills the
+        # last member, or all `drawn` while the population is still short.
+        order = jnp.cumsum(passes)
+        slots = jnp.where(passes, filled + order - 1, num)  # num and above: not needed, dropped
+        population = jax.tree.map(lambda members, new: members.at[slots].set(new, mode="drop"), population,
+                                  candidates)
+        needed = num - filled
+        counted = jnp.where(order[-1] >= needed, jnp.argmax(order >= needed) + 1, drawn)
+        return population, jnp.minimum(filled + order[-1], num), draws + counted.astype(jnp.int32)
 
     def redraw(carry):
-        # Rounds r .. r + M - 1 at once (M = rounds_per_step); a member not yet accepted takes
-        # the first of them whose draw is certified, as M single rounds in turn would.
-        round_, population, accepted, draws = carry
+        # Rounds r .. r + M - 1 at once (M = rounds_per_step), in draw order (round, member), as M
+        # single rounds in turn would be; rounds at or past the cap are not drawn and pass nothing.
+        round_, population, filled, draws = carry
         rounds = round_ + jnp.arange(config.rounds_per_step)
         candidates = jax.vmap(lambda r: _draw(jax.random.fold_in(key, r), state))(rounds)  # leaves (M, N_s, ...)
         passes = jax.vmap(certified)(candidates) & (rounds < config.max_draw_rounds)[:, None]  # (M, N_s)
-        first = jnp.argmax(passes, axis=0)  # (N_s,) the first certified round of each member
-        take = ~accepted & jnp.any(passes, axis=0)
-        chosen = jax.tree.map(lambda leaf: leaf[first, members], candidates)
-        population = jax.tree.map(lambda new, old: jnp.where(_rows(take, new), new, old), chosen, population)
-        # Each member still drawing drew once per round up to its acceptance (or every valid round).
-        valid = jnp.sum(rounds < config.max_draw_rounds)
-        drawn = jnp.where(accepted, 0, jnp.where(take, first + 1, valid))
-        return round_ + config.rounds_per_step, population, accepted | take, draws + jnp.sum(drawn)
+        flat = jax.tree.map(lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), candidates)
+        drawn = jnp.sum(rounds < config.max_draw_rounds) * num
+        return round_ + config.rounds_per_step, *admit(population, filled, draws, flat, passes.reshape(-1), drawn)
 
     def unfinished(carry):
-        round_, _, accepted, _ = carry
-        return (round_ < config.max_draw_rounds) & ~jnp.all(accepted)
+        round_, _, filled, _ = carry
+        return (round_ < config.max_draw_rounds) & (filled < num)
 
-    start = (jnp.asarray(1), first, certified(first), jnp.asarray(num, jnp.int32))
-    _, population, accepted, draws = jax.lax.while_loop(unfinished, redraw, start)
-    population = jax.tree.map(lambda leaf: jnp.where(_rows(accepted, leaf), leaf, jnp.nan), population)
-    return population, state._replace(draws=draws, exhausted=~jnp.all(accepted))
-
-
-def _rows(mask: Array, leaf: Array) -> Array:
-    """`mask` (N,) shaped to select rows of `leaf` (N, ...)."""
-    return mask.reshape(mask.shape + (1,) * (leaf.ndim - 1))
+    empty = jax.tree.map(lambda leaf: jnp.full_like(leaf, jnp.nan), first)  # NaN: refused by every check
+    start = (jnp.asarray(1), *admit(empty, jnp.asarray(0), jnp.asarray(0, jnp.int32), first, certified(first), num))
+    _, population, filled, draws = jax.lax.while_loop(unfinished, redraw, start)
+    return population, state._replace(draws=draws, exhausted=filled < num)
 
 
 def _hold_spec(params: SearchParams) -> HoldSpec:

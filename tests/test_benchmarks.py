@@ -59,3 +59,10 @@ def test_the_peg_geometry_variants_change_only_the_peg():
         assert task.model.geom_type[peg] == mujoco.mjtGeom.mjGEOM_MESH  # the task's own model is untouched
     assert variants["no_contacts"].model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
     assert not task.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+
+
+def test_the_sweep_phases_run_the_trainers_own_ask_guards_and_tell():
+    from benchmarks.sweep_scale import PHASES, by_phase
+
+    phases = by_phase("block_task2", "native", num_seeds=1, iterations=1)
+    assert set(phases) == set(PHASES) and all(seconds > 0 for seconds in phases.values())

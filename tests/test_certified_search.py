@@ -153,15 +153,16 @@ def test_the_mean_safeguard_keeps_the_mean_certified():
     np.testing.assert_array_equal(guarded.stiffness.dof, unguarded.stiffness.dof)
 
 
-@pytest.mark.parametrize("max_draw_rounds", [7, 1000])
-def test_drawing_several_rounds_at_once_gives_the_same_population_and_counts(max_draw_rounds):
+@pytest.mark.parametrize(("max_draw_rounds", "stiffness", "exhausted"), [(7, 3000.0, True), (1000, 30.0, False)])
+def test_drawing_several_rounds_at_once_gives_the_same_population_and_counts(max_draw_rounds, stiffness, exhausted):
     """rounds_per_step is speed only: the same members, draws and cap, also when the cap (7)
     falls inside a step of 4 rounds."""
     def sample(rounds_per_step):
         config = search.SearchConfig(num_components=1, dim=2, num_samples=40, max_draw_rounds=max_draw_rounds,
                                      rounds_per_step=rounds_per_step)
-        # A distribution about a third of whose draws are certified, so members need several rounds.
-        state = block_state(config, stiffness=3000.0, damping=20.0)
+        # About a third of the draws certified (stiffness 30; members need several rounds), or
+        # one in two thousand (3000: the cap is hit).
+        state = block_state(config, stiffness=stiffness, damping=9.0)
         return ask(jax.random.key(2), state, PARAMS)
 
     (one, one_state), (four, four_state) = sample(1), sample(4)
@@ -169,4 +170,24 @@ def test_drawing_several_rounds_at_once_gives_the_same_population_and_counts(max
     for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(four), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert int(one_state.draws) == int(four_state.draws)
-    assert bool(one_state.exhausted) == bool(four_state.exhausted)
+    assert bool(one_state.exhausted) == bool(four_state.exhausted) == exhausted
+
+
+def test_the_population_is_the_first_certified_draws_in_draw_order():
+    """The pooled rejection: round r's draws are the paper's sampler with fold_in(key, r) (round 0
+    with the key itself); the members are the first N_s that pass, taken round by round and
+    member by member, and `draws` counts the candidates up to the last member's."""
+    config = search.SearchConfig(num_components=1, dim=2, num_samples=40)
+    state = block_state(config, stiffness=30.0, damping=9.0)  # about a third certified
+    population, after = ask(jax.random.key(4), state, PARAMS)
+    assert not bool(after.exhausted) and int(after.draws) > 2 * 40
+    continuous = state._replace(config=search.SearchConfig(num_components=1, dim=2, num_samples=40,
+                                                           stability="continuous"))
+    rounds = [ask(jax.random.key(4) if r == 0 else jax.random.fold_in(jax.random.key(4), r), continuous, PARAMS)[0]
+              for r in range(int(after.draws) // 40 + 1)]
+    pooled = jax.tree.map(lambda *leaves: np.concatenate([np.asarray(leaf) for leaf in leaves]), *rounds)
+    passes = np.asarray(certify(pooled).certified)
+    first = np.flatnonzero(passes)[:40]
+    assert len(first) == 40 and int(after.draws) == first[-1] + 1
+    for got, want in zip(jax.tree.leaves(population), jax.tree.leaves(pooled), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), want[first])

@@ -8,6 +8,7 @@ a trainer, so that any ask/tell loop can produce the same outputs.
 
 import json
 import time
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -59,6 +60,11 @@ def save_first_iteration(run_dir: Path, population: policy.IMogicParams, rollout
 def add_exploration(run_dir: Path, iteration: int, paths_by_seed: dict[int, np.ndarray]) -> None:
     """Adds iteration `iteration`'s end-effector paths to exploration.npz (the paper's Fig. 8a).
 
+    Each (seed, iteration) is one member of the archive, appended: an iteration costs the
+    writing of its own paths, not of the file so far (at 1024 searches of block Task 2 an
+    iteration's paths are 37 MB). Paths already stored for `iteration` (a resume repeating it)
+    are replaced.
+
     Args:
         run_dir: the run directory.
         iteration: 1-based; only the first `EXPLORATION_ITERATIONS` are kept.
@@ -68,10 +74,27 @@ def add_exploration(run_dir: Path, iteration: int, paths_by_seed: dict[int, np.n
     if iteration > EXPLORATION_ITERATIONS:
         return
     path = Path(run_dir) / EXPLORATION_FILE
-    stored = dict(np.load(path)) if path.exists() else {}
-    stored.update({f"seed{seed}_iteration{iteration}": np.asarray(paths, np.float32)
-                   for seed, paths in paths_by_seed.items()})
-    np.savez_compressed(path, **stored)
+    members = {f"seed{seed}_iteration{iteration}.npy": np.asarray(paths, np.float32)
+               for seed, paths in paths_by_seed.items()}
+    if path.exists():
+        with zipfile.ZipFile(path) as archive:
+            repeated = not members.keys().isdisjoint(archive.namelist())
+        if repeated:  # rare: rewrite without this iteration's old members
+            with np.load(path) as stored:
+                kept = {f"{name}.npy": stored[name] for name in stored.files if f"{name}.npy" not in members}
+            path.unlink()
+            _append_arrays(path, kept)
+    _append_arrays(path, members)
+
+
+def _append_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Appends .npy members to a zip archive that np.load reads as .npz (created if absent)."""
+    # Stored, not deflated: float32 paths shrink by about 11% at 16x the time (1.2 s against
+    # 0.07 s for 1024 searches' iteration of block Task 2 on a 2-core CPU).
+    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_STORED) as archive:
+        for name, array in arrays.items():
+            with archive.open(name, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, array, allow_pickle=False)
 
 
 def load_exploration(run_dir: Path) -> dict[int, list[np.ndarray]]:

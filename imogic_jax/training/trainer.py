@@ -135,7 +135,8 @@ def _split_seeds(tree: Any, num_seeds: int) -> Any:
     return jax.tree.map(lambda leaf: leaf.reshape(num_seeds, -1, *leaf.shape[1:]), tree)
 
 
-def _merge_seeds(tree: Any) -> Any:
+def merge_seeds(tree: Any) -> Any:
+    """Leaves (num_seeds, N_s, ...) as one batch (num_seeds * N_s, ...), seed after seed."""
     return jax.tree.map(lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), tree)
 
 
@@ -351,12 +352,10 @@ class Trainer:
         """One PRNG key per seed for iteration `iteration` (0-based)."""
         return jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), iteration) for seed in self.local_seeds])
 
-    def step(self, state: search.SearchState, iteration: int
-             ) -> tuple[search.SearchState, policy.IMogicParams, Rollouts, dict[str, Any]]:
-        """Iteration `iteration` (0-based): ask, roll out, tell.
+    def ask(self, state: search.SearchState, iteration: int) -> tuple[policy.IMogicParams, search.SearchState]:
+        """Iteration `iteration`'s population (leaves (num_seeds, N_s, ...)) from the certified sampler.
 
-        Returns the new state, the population, its rollouts and the host metrics (with
-        `stability_violations` per seed).
+        Raises SamplingExhaustedError where a seed's sampler hit its cap of rounds.
         """
         population, state = self._ask(self.iteration_keys(iteration), state, self.search_params)
         if bool(np.any(state.exhausted)):
@@ -367,7 +366,14 @@ class Trainer:
                 f"rounds (acceptance per seed {np.round(acceptance, 5).tolist()}): the search distribution's mass "
                 "is almost all outside the certified set. Nothing was rolled out; the checkpoint of the last "
                 "iteration holds the state")
-        flat = _merge_seeds(population)
+        return population, state
+
+    def guard(self, flat: policy.IMogicParams, iteration: int) -> tuple[np.ndarray, np.ndarray]:
+        """Re-checks every sampled set (leaves (num_seeds * N_s, ...)) before it may be rolled out.
+
+        Returns the counts per seed of sets violating eq. (6) and of sets failing the hold
+        certificate (-1 for a task without one); raises where any would be run.
+        """
         # The sampler cannot produce unstable parameters; these guards make sure none is ever run.
         violations = np.asarray(~self._stable(flat)).reshape(self.num_local, -1).sum(axis=1)
         if violations.any():
@@ -378,12 +384,29 @@ class Trainer:
         if self.config.stability == "hold" and uncertified.any():
             raise RuntimeError(f"iteration {iteration + 1}: {int(uncertified.sum())} sampled parameter sets fail the "
                                "hold certificate; nothing was rolled out (a corrupted search state?)")
-        rollouts = self.engine(flat, self.initial_qpos)
+        return violations, uncertified
+
+    def tell(self, population: policy.IMogicParams, rollouts: Rollouts, state: search.SearchState
+             ) -> tuple[search.SearchState, dict[str, Any]]:
+        """The searches' update from the population's rollouts; the new state and its metrics."""
         # Through the host (num_seeds x N_s numbers): the update then sees the same input whatever
         # the engine's output sharding, and compiles once (a sharded engine's outputs carry their
         # mesh, which an update's state would inherit, so that the next ask compiled again).
         returns = np.asarray(rollouts.total_return).reshape(self.num_local, -1)
-        state, metrics = self._tell(population, returns, state, self.search_params)
+        return self._tell(population, returns, state, self.search_params)
+
+    def step(self, state: search.SearchState, iteration: int
+             ) -> tuple[search.SearchState, policy.IMogicParams, Rollouts, dict[str, Any]]:
+        """Iteration `iteration` (0-based): ask, guard, roll out, tell.
+
+        Returns the new state, the population, its rollouts and the host metrics (with
+        `stability_violations` per seed).
+        """
+        population, state = self.ask(state, iteration)
+        flat = merge_seeds(population)
+        violations, uncertified = self.guard(flat, iteration)
+        rollouts = self.engine(flat, self.initial_qpos)
+        state, metrics = self.tell(population, rollouts, state)
         return state, population, rollouts, {**jax.device_get(metrics), "stability_violations": violations,
                                              "certificate_violations": uncertified}
 
@@ -528,9 +551,10 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
                 metrics_file.flush()
                 if iteration == 0:
                     artifacts.save_first_iteration(run_dir, population, rollouts)
-                per_seed = np.asarray(rollouts.s)[..., :3].reshape(trainer.num_seeds, -1, *rollouts.s.shape[1:2],
-                                                                    min(trainer.task.dim, 3))
-                artifacts.add_exploration(run_dir, iteration + 1, dict(zip(config.seeds, per_seed, strict=True)))
+                if iteration < artifacts.EXPLORATION_ITERATIONS:  # (the paths leave the device only then)
+                    per_seed = np.asarray(rollouts.s)[..., :3].reshape(
+                        trainer.num_seeds, -1, *rollouts.s.shape[1:2], min(trainer.task.dim, 3))
+                    artifacts.add_exploration(run_dir, iteration + 1, dict(zip(config.seeds, per_seed, strict=True)))
             if primary and (interrupt.requested or stopping or iteration + 1 == config.iterations
                             or (iteration + 1) % config.checkpoint_every == 0):
                 trainer.checkpointer.save(iteration + 1, state, trainer.meta(
