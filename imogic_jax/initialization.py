@@ -6,6 +6,7 @@ task-space inertia.
 
 from collections.abc import Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -129,7 +130,8 @@ def initial_search_state(
         state = state._replace(best_params=search.mean_params(state))
     if config.stability == "hold":
         spec = hold_spec(task) if hold is None else hold
-        mean = certificate(search.mean_params(state), spec)
+        # On the host (NumPy): eager JAX would load or compile an executable per operation (0.6 s).
+        mean = certificate(*jax.tree.map(np.asarray, (search.mean_params(state), spec)))
         require(bool(mean.certified), "the initial distribution's mean",
                 f"kappa = {float(mean.kappa):.3g}, local ratio = {float(mean.local_ratio):.3g}, local kappa = "
                 f"{float(mean.local_kappa):.3g} at a control period of {float(spec.period) * 1e3:g} ms",

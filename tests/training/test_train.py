@@ -204,6 +204,19 @@ def test_bad_peg_reward_weights_are_rejected_naming_the_key():
         compose_config("task=peg_in_hole", "task.reward.velocity_weight=-0.1")
 
 
+def test_an_initial_distribution_whose_mean_fails_the_certificate_is_refused_naming_it():
+    from imogic_jax.tasks import make_task
+    from imogic_jax.training.trainer import initial_state, run_hold_spec
+
+    # A stiff spring with little damping overshoots within one 10 ms hold.
+    config = compose_config("task=block_task2", "init_stiffness=20000", "init_damping=1")
+    task = make_task(config.task, **config.task_options)
+    with pytest.raises(ValueError, match=r"the initial distribution's mean.*kappa = .*each below 1"):
+        initial_state(config, task, run_hold_spec(config, task))
+    paper = compose_config("task=block_task2", "init_stiffness=20000", "init_damping=1", "stability=continuous")
+    assert initial_state(paper, task).config.stability == "continuous"  # the paper's sampler does not check it
+
+
 def test_attractor_waypoints_and_the_reaching_stiffness_enter_the_initial_state(tmp_path):
     from imogic_jax import search
     from imogic_jax.impedance_design import reaching_stiffness
