@@ -13,12 +13,16 @@ iteration):
 - **by phase** (in this process, `--phase-iterations` iterations after one that compiles,
   medians): the certified sampler (`ask`), the guards that re-check every sampled set (eq. (6)
   and the hold certificate), the rollouts, the update (`tell`) and the host's records
-  (`Trainer.iteration_records`: the per-seed metrics lines), each with `block_until_ready`.
+  (`Trainer.iteration_records`: the per-seed metrics lines), each with `block_until_ready`;
+  with `--trace DIR`, the last of those iterations under `jax.profiler.trace` (a Perfetto trace
+  in DIR/N/, each phase annotated), which `python -m benchmarks.trace_summary DIR/N` splits into
+  the device's (or, on a CPU, XLA's) operations by phase.
 
 Writes `sweep.json` (with the device and versions) and `sweep.md` to `--out`.
 """
 
 import argparse
+import contextlib
 import json
 import statistics
 import tempfile
@@ -36,6 +40,7 @@ from imogic_jax.tasks import TASK_NAMES
 from imogic_jax.training.trainer import Trainer, merge_seeds
 
 PHASES = ("ask", "guards", "rollouts", "tell", "records")
+PHASE_ANNOTATION = "sweep_phase_"  # + the phase: its window in a trace
 
 
 def whole_training(task: str, backend: str, num_seeds: int, iterations: int) -> dict[str, Any]:
@@ -51,14 +56,20 @@ def whole_training(task: str, backend: str, num_seeds: int, iterations: int) -> 
             "first_iteration_s": walls[min(walls)], "iteration_s": statistics.median(later) if later else None}
 
 
-def _timed(call: Callable[[], Any]) -> tuple[float, Any]:
+def _timed(phase: str, call: Callable[[], Any]) -> tuple[float, Any]:
     started = time.perf_counter()
-    result = jax.block_until_ready(call())
+    with jax.profiler.TraceAnnotation(PHASE_ANNOTATION + phase):  # its window in a --trace
+        result = jax.block_until_ready(call())
     return time.perf_counter() - started, result
 
 
-def by_phase(task: str, backend: str, num_seeds: int, iterations: int) -> dict[str, float]:
-    """Median seconds of each phase of an iteration, after a first iteration that compiles."""
+def by_phase(task: str, backend: str, num_seeds: int, iterations: int, trace_dir: Path | None = None
+             ) -> dict[str, float]:
+    """Median seconds of each phase of an iteration, after a first iteration that compiles.
+
+    With `trace_dir`, the last iteration runs under `jax.profiler.trace` (a Perfetto trace
+    there, each phase annotated; `python -m benchmarks.trace_summary` reads it).
+    """
     config = compose_config(f"task={task}", f"backend={backend}", f"num_seeds={num_seeds}", "video=false",
                             "figures=false")
     times: dict[str, list[float]] = {phase: [] for phase in PHASES}
@@ -67,23 +78,31 @@ def by_phase(task: str, backend: str, num_seeds: int, iterations: int) -> dict[s
         try:
             state = trainer.fresh_state()
             for iteration in range(iterations + 1):
-                spent: dict[str, float] = {}
-                spent["ask"], (population, state) = _timed(lambda s=state, i=iteration: trainer.ask(s, i))
-                flat = merge_seeds(population)
-                spent["guards"], (violations, uncertified) = _timed(lambda f=flat, i=iteration: trainer.guard(f, i))
-                spent["rollouts"], rollouts = _timed(lambda f=flat: trainer.engine(f, trainer.initial_qpos))
-                spent["tell"], (state, metrics) = _timed(
-                    lambda p=population, r=rollouts, s=state: trainer.tell(p, r, s))
-                metrics = {**jax.device_get(metrics), "stability_violations": violations,
-                           "certificate_violations": uncertified}
-                spent["records"], _ = _timed(lambda m=metrics, r=rollouts, i=iteration:
-                                             [json.dumps(x) for x in trainer.iteration_records(m, r, i + 1, 0.0)])
+                traced = trace_dir is not None and iteration == iterations
+                with (jax.profiler.trace(str(trace_dir), create_perfetto_trace=True) if traced
+                      else contextlib.nullcontext()):
+                    spent, state = _one_iteration(trainer, state, iteration)
                 if iteration:  # the first compiles
                     for phase, seconds in spent.items():
                         times[phase].append(seconds)
         finally:
             trainer.close()
     return {phase: statistics.median(values) for phase, values in times.items()}
+
+
+def _one_iteration(trainer: Trainer, state: Any, iteration: int) -> tuple[dict[str, float], Any]:
+    """The training loop's iteration, phase by phase, each to completion; the seconds of each."""
+    spent: dict[str, float] = {}
+    spent["ask"], (population, state) = _timed("ask", lambda: trainer.ask(state, iteration))
+    flat = merge_seeds(population)
+    spent["guards"], (violations, uncertified) = _timed("guards", lambda: trainer.guard(flat, iteration))
+    spent["rollouts"], rollouts = _timed("rollouts", lambda: trainer.engine(flat, trainer.initial_qpos))
+    spent["tell"], (state, metrics) = _timed("tell", lambda: trainer.tell(population, rollouts, state))
+    metrics = {**jax.device_get(metrics), "stability_violations": violations,
+               "certificate_violations": uncertified}
+    spent["records"], _ = _timed("records", lambda: [
+        json.dumps(record) for record in trainer.iteration_records(metrics, rollouts, iteration + 1, 0.0)])
+    return spent, state
 
 
 def markdown(document: dict[str, Any]) -> str:
@@ -111,6 +130,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iterations", type=int, default=50, help="of the whole training")
     parser.add_argument("--phase-iterations", type=int, default=3)
     parser.add_argument("--no-whole", dest="whole", action="store_false", help="only the phases")
+    parser.add_argument("--trace", type=Path, default=None,
+                        help="a jax.profiler trace of the last phase iteration, in TRACE/<searches>/ "
+                             "(read it with python -m benchmarks.trace_summary)")
     parser.add_argument("--out", type=Path, default=Path("results/sweep"))
     args = parser.parse_args(argv)
     if min(*args.num_seeds, args.iterations, args.phase_iterations) < 1:
@@ -119,7 +141,8 @@ def main(argv: list[str] | None = None) -> None:
     document = {**machine(), "task": args.task, "backend": args.backend, "rows": []}
     for num_seeds in args.num_seeds:
         row: dict[str, Any] = {"num_seeds": num_seeds,
-                               "phases": by_phase(args.task, args.backend, num_seeds, args.phase_iterations)}
+                               "phases": by_phase(args.task, args.backend, num_seeds, args.phase_iterations,
+                                                   None if args.trace is None else args.trace / str(num_seeds))}
         print(json.dumps(row), flush=True)
         if args.whole:
             row["whole"] = whole_training(args.task, args.backend, num_seeds, args.iterations)

@@ -1,6 +1,6 @@
-"""The throughput benchmark's smoke test (CI): `--quick` measures every engine and baseline and
-writes its JSON, table and figure; bad arguments fail with a clear message. Its numbers belong
-in BENCHMARKS.md, not in tests."""
+"""The benchmarks' smoke tests (CI): throughput's `--quick` measures every engine and baseline and
+writes its JSON, table and figure; bad arguments fail with a clear message; the peg's geometry
+variants; the sweep's phases and their trace. Their numbers belong in BENCHMARKS.md, not in tests."""
 
 import json
 import subprocess
@@ -61,8 +61,26 @@ def test_the_peg_geometry_variants_change_only_the_peg():
     assert not task.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
 
 
-def test_the_sweep_phases_run_the_trainers_own_ask_guards_and_tell():
+def test_the_sweep_phases_run_the_trainers_own_ask_guards_and_tell_and_their_trace_splits_by_phase(
+        tmp_path, capsys):
+    from benchmarks import trace_summary
     from benchmarks.sweep_scale import PHASES, by_phase
 
-    phases = by_phase("block_task2", "native", num_seeds=1, iterations=1)
+    phases = by_phase("block_task2", "native", num_seeds=1, iterations=1, trace_dir=tmp_path / "trace")
     assert set(phases) == set(PHASES) and all(seconds > 0 for seconds in phases.values())
+    trace_summary.main([str(tmp_path / "trace"), "--top", "3", "--json", str(tmp_path / "phases.json")])
+    split = json.loads((tmp_path / "phases.json").read_text())
+    assert list(split) == list(PHASES)
+    for phase in ("ask", "guards", "rollouts", "tell"):  # XLA's operations ran in these windows
+        assert sum(us for _count, us in split[phase]["operations"].values()) > 0
+    # The guards' window holds the certificate's eigenvalue calls (LAPACK on a CPU), and the
+    # rollouts' window one run of the control step per state (T + 1 = 201 for block Task 2).
+    assert any(name.startswith("eigh") for name in split["guards"]["operations"])
+    assert 201 in {count for count, _us in split["rollouts"]["operations"].values()}
+    assert "### rollouts:" in capsys.readouterr().out
+
+
+def test_the_trace_summary_names_a_directory_without_a_trace(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "benchmarks.trace_summary", str(tmp_path)], cwd=REPO,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "no perfetto_trace.json.gz below" in result.stderr, result.stderr
