@@ -7,6 +7,12 @@ import logging
 import os
 
 DEFAULT_CACHE_DIR = os.path.join("~", ".cache", "imogic_jax", "jax")
+# XLA's CPU scheduler that orders a program for concurrency spreads the native engine's control
+# step (about 190 small fusions) over the cores, where the threads' waiting for each other costs
+# more than the operations: with the memory-ordered scheduler the step's call takes 120-180 us
+# instead of 290-440 us on a 2-core CPU, with the same results to the bit (BENCHMARKS.md). A
+# CPU-only option: other backends ignore it.
+CPU_XLA_FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false",)
 
 
 def cache_dir() -> str:
@@ -17,12 +23,19 @@ def cache_dir() -> str:
 def configure_runtime(*, min_compile_time_s: float = 0.0) -> None:
     """Points JAX's compilation cache outside the repository; quiets JAX, orbax and MuJoCo.
 
-    Call it before the first compilation.
+    Call it before the first computation: it also adds `CPU_XLA_FLAGS` to `XLA_FLAGS` (a flag
+    that `XLA_FLAGS` already sets keeps the user's value), which XLA reads once, when JAX first
+    uses its backend.
 
     Args:
         min_compile_time_s: programs that compile faster than this are not cached; 0 (the default)
             caches every program, so that a warm run compiles nothing.
     """
+    flags = os.environ.get("XLA_FLAGS", "")
+    for flag in CPU_XLA_FLAGS:
+        if flag.split("=")[0] not in flags:
+            flags = f"{flags} {flag}".strip()
+    os.environ["XLA_FLAGS"] = flags
     import jax
     import mujoco
 

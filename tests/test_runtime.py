@@ -1,0 +1,14 @@
+"""configure_runtime's XLA flags: added where the user set none, the user's own value kept."""
+
+import os
+
+from imogic_jax.runtime import CPU_XLA_FLAGS, configure_runtime
+
+
+def test_the_cpu_scheduler_flag_is_added_and_a_users_setting_is_kept(monkeypatch):
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    configure_runtime()
+    assert os.environ["XLA_FLAGS"].split() == list(CPU_XLA_FLAGS)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=true --xla_dump_to=/tmp/x")
+    configure_runtime()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_concurrency_optimized_scheduler=true --xla_dump_to=/tmp/x"
