@@ -79,11 +79,14 @@ def add_exploration(run_dir: Path, iteration: int, paths_by_seed: dict[int, np.n
     if path.exists():
         with zipfile.ZipFile(path) as archive:
             repeated = not members.keys().isdisjoint(archive.namelist())
-        if repeated:  # rare: rewrite without this iteration's old members
+        if repeated:  # rare: rewritten without this iteration's old members, then replaced at once
             with np.load(path) as stored:
                 kept = {f"{name}.npy": stored[name] for name in stored.files if f"{name}.npy" not in members}
-            path.unlink()
-            _append_arrays(path, kept)
+            rewritten = path.with_name(f".{path.name}.rewrite")
+            rewritten.unlink(missing_ok=True)
+            _append_arrays(rewritten, {**kept, **members})
+            rewritten.replace(path)
+            return
     _append_arrays(path, members)
 
 
