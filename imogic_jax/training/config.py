@@ -121,6 +121,9 @@ class TrainConfig:
         _require(is_int(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
         _require(is_int(self.num_seeds) and self.num_seeds >= 1, "num_seeds", self.num_seeds,
                  "an integer >= 1")
+        # A seed is a 32-bit PRNG key: 2**32 and above would repeat the searches of seed - 2**32.
+        _require(self.seed + self.num_seeds <= 2**32, "seed", self.seed,
+                 f"an integer with seed + num_seeds <= 2**32 (num_seeds = {self.num_seeds})")
         _require(self.init in INITS, "init", self.init, f"one of {INITS}")
         _require(_is_positive(self.init_stiffness) or (self.init_stiffness is None and self.init == "informative"),
                  "init_stiffness", self.init_stiffness,

@@ -8,6 +8,7 @@ single-seed run and one seed of a multi-seed run all draw the same samples.
 """
 
 import contextlib
+import functools
 import json
 import logging
 import signal
@@ -122,6 +123,11 @@ def _certified_members(population: policy.IMogicParams, spec: hold.HoldSpec) -> 
     return jax.vmap(lambda member: hold.certificate(member, spec).certified)(population)
 
 
+# fold_in(key_s, i) of every seed's key in one call: eager calls, one per seed, took 0.26 s an
+# iteration at 1024 seeds on a 2-core CPU (and more on a GPU, where each is a launch).
+_fold_iteration = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
+
+
 def _on_device(tree: Any) -> Any:
     """`tree`'s leaves committed to this process's first device."""
     return jax.device_put(tree, jax.local_devices()[0])
@@ -144,35 +150,37 @@ def _count_or_none(value: Any) -> int | None:
     return None if value < 0 else int(value)
 
 
-def _per_seed_figures(rollouts: Rollouts) -> dict[str, np.ndarray]:
-    """Each seed's figures of its rollouts (NumPy leaves (num_seeds, N_s, ...)), diverged ones left out.
+@functools.partial(jax.jit, static_argnums=1)
+def _per_seed_figures(rollouts: Rollouts, num_seeds: int) -> dict[str, jax.Array]:
+    """Each seed's figures of its rollouts (leaves (num_seeds * N_s, ...)), diverged ones left out.
 
     Returns (num_seeds,) arrays (distance_max: (num_seeds, N_s)); a figure over no rollout is
-    +-inf or NaN, which the records write as null. Vectorised over the seeds: at a thousand
-    seeds a loop over them cost more than the rest of an iteration on a GPU.
+    +-inf or NaN, which the records write as null. Vectorised over the seeds, and computed where
+    the rollouts are: on a GPU, 1024 searches' paths cost 0.2 s an iteration to bring to the host
+    whole, their figures a few kilobytes.
     """
+    rollouts = _split_seeds(rollouts, num_seeds)
     kept = ~rollouts.diverged
-    initial = np.abs(rollouts.lyapunov[..., 0])
+    initial = jnp.abs(rollouts.lyapunov[..., 0])
 
-    def largest(values, empty=-np.inf):
-        return np.max(np.where(kept, values, empty), axis=1, initial=empty)
+    def largest(values, empty=-jnp.inf):
+        return jnp.max(jnp.where(kept, values, empty), axis=1, initial=empty)
 
-    num_kept = np.sum(kept, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        gate_fraction = np.sum(np.where(kept, rollouts.gate_fraction, 0.0), axis=1) / num_kept
+    num_kept = jnp.sum(kept, axis=1)
+    gate_fraction = jnp.sum(jnp.where(kept, rollouts.gate_fraction, 0.0), axis=1) / num_kept
     return {
-        "success_rate": np.mean(rollouts.success, axis=1),
+        "success_rate": jnp.mean(rollouts.success, axis=1),
         # The passivity layer's record: the energy the controller put out and the lowest tank, / V_0.
-        "energy_output_max": largest(rollouts.energy_output / np.where(initial > 0, initial, 1.0)),
+        "energy_output_max": largest(rollouts.energy_output / jnp.where(initial > 0, initial, 1.0)),
         "tank_min": -largest(-rollouts.tank_min),
-        "gate_fraction": np.where(num_kept > 0, gate_fraction, np.nan),
+        "gate_fraction": jnp.where(num_kept > 0, gate_fraction, jnp.nan),
         "wrench_change_max": largest(rollouts.wrench_change_max),
         "energy_increase_max": largest(rollouts.energy_increase_max, empty=0.0),
         # Energy rises: V above V_0 by more than the tolerance (integration error alone).
-        "energy_rises": np.sum(kept & (rollouts.energy_increase_max > ENERGY_RISE_TOLERANCE * initial), axis=1),
-        "diverged": np.sum(rollouts.diverged, axis=1),
+        "energy_rises": jnp.sum(kept & (rollouts.energy_increase_max > ENERGY_RISE_TOLERANCE * initial), axis=1),
+        "diverged": jnp.sum(rollouts.diverged, axis=1),
         # Per rollout, the farthest the controlled point got from the goal (m): Fig. 8a.
-        "distance_max": np.max(np.linalg.norm(rollouts.s[..., :3], axis=-1), axis=2),
+        "distance_max": jnp.max(jnp.linalg.norm(rollouts.s[..., :3], axis=-1), axis=2),
     }
 
 
@@ -223,6 +231,7 @@ class Trainer:
         # This process's searches (all of them in a single-process run).
         self.local_seeds = config.seeds[distributed.local_seeds(config.num_seeds)]
         self.num_local = len(self.local_seeds)
+        self._seed_keys = jnp.stack([jax.random.PRNGKey(seed) for seed in self.local_seeds])  # (num_local, 2)
         self.layer = Layer.from_mode(config.passivity, config.tank_capacity)
         self.initial_qpos = np.tile(self.task.initial_qpos(), (self.num_local * config.num_samples, 1))
         # Traced once per machine and code version, then loaded (program_cache).
@@ -350,7 +359,7 @@ class Trainer:
     # -- one iteration --------------------------------------------------------------------------
     def iteration_keys(self, iteration: int) -> jax.Array:
         """One PRNG key per seed for iteration `iteration` (0-based)."""
-        return jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), iteration) for seed in self.local_seeds])
+        return _fold_iteration(self._seed_keys, iteration)
 
     def ask(self, state: search.SearchState, iteration: int) -> tuple[policy.IMogicParams, search.SearchState]:
         """Iteration `iteration`'s population (leaves (num_seeds, N_s, ...)) from the certified sampler.
@@ -413,9 +422,9 @@ class Trainer:
     def iteration_records(self, metrics: dict[str, Any], rollouts: Rollouts, iteration: int, wall_s: float
                 ) -> list[dict[str, Any]]:
         """One metrics.jsonl record per seed for iteration `iteration` (1-based: completed)."""
-        # One transfer of the whole batch, then NumPy over every seed at once, then Python lists:
-        # the loop below only picks each seed's entries.
-        figures = _per_seed_figures(_split_seeds(jax.device_get(rollouts), self.num_seeds))
+        # The per-seed figures, computed where the rollouts are and brought over at once, then
+        # Python lists: the loop below only picks each seed's entries.
+        figures = jax.device_get(_per_seed_figures(rollouts, self.num_seeds))
         nullable = {name: _json_numbers(figures[name]) for name in
                     ("energy_output_max", "tank_min", "gate_fraction", "wrench_change_max", "distance_max")}
         nullable.update({name: _json_numbers(metrics[name]) for name in ("return_mean", "return_elite")})

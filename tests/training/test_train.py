@@ -192,11 +192,23 @@ def test_resume_refuses_a_search_state_that_could_sample_unstable_parameters(tmp
         ("task.reward.force_weight=-1", ValueError, "BlockReward.force_weight"),
         ("task.reward.bogus=1", ConfigCompositionException, "bogus"),
         ("checkpoint_every=0", ValueError, "'checkpoint_every' = 0"),
+        ("seed=4294967296", ValueError, r"'seed' = 4294967296.*2\*\*32"),
     ],
 )
 def test_bad_config_is_rejected_naming_the_key(override, error, message):
     with pytest.raises(error, match=message):
         compose_config(override)
+
+
+def test_iteration_keys_fold_the_iteration_into_each_seeds_key(tmp_path):
+    from imogic_jax.training.trainer import Trainer
+
+    trainer = Trainer(compose_config("seed=4294967290", "num_seeds=3", *QUIET), tmp_path)
+    for iteration in (0, 7):
+        expected = [jax.random.fold_in(jax.random.PRNGKey(seed), iteration) for seed in (4294967290, 4294967291,
+                                                                                           4294967292)]
+        np.testing.assert_array_equal(trainer.iteration_keys(iteration), np.stack(expected))
+    trainer.close()
 
 
 def test_bad_peg_reward_weights_are_rejected_naming_the_key():
