@@ -84,6 +84,8 @@ class RolloutFn:
         # The engine may run more rollouts than asked for (padding to divide over the devices):
         # copies of the first `group_size` rows, whose results are dropped.
         self.num_rollouts = engine.num_rollouts if num_rollouts is None else num_rollouts
+        # Rows computed by one compiled program (the native engine's search groups; else 1).
+        self.group_size = group_size
         self._padding = np.arange(engine.num_rollouts - self.num_rollouts) % group_size
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:

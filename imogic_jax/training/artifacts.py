@@ -201,15 +201,20 @@ def rollouts_from_starts(task: Task, params: policy.IMogicParams, *, backend: st
     `engine`: one to use instead of a simulation engine (a robot: from the nominal start only).
     `reuse`: a built simulation engine of this task and layer (training's) that runs the starts
     when it has room for them, the rest of its batch repeating the nominal start; it saves
-    building and compiling one for this batch size.
+    building and compiling one for this batch size. An engine that computes its batch group by
+    group (the native engine) runs them on the fewest whole groups instead, with the same
+    compiled program and so the same numbers: on a CPU, the rest of a 64-search batch cost as
+    much as a training iteration.
     """
     rng = np.random.default_rng(seed)
     random_starts = task.sample_initial_qpos(rng, num_random_starts) if engine is None else np.empty((0, task.model.nq))
     starts = np.concatenate([task.initial_qpos()[None], random_starts])
     num_starts = len(starts)
     if engine is None and reuse is not None and reuse.num_rollouts >= num_starts:
-        engine = reuse
-        starts = np.concatenate([starts, np.repeat(starts[:1], reuse.num_rollouts - num_starts, axis=0)])
+        rows = -(-num_starts // reuse.group_size) * reuse.group_size
+        engine = reuse if reuse.group_size == 1 or rows == reuse.num_rollouts else make_rollout(
+            task, backend=backend, num_rollouts=rows, layer=layer, group_size=reuse.group_size)
+        starts = np.concatenate([starts, np.repeat(starts[:1], engine.num_rollouts - num_starts, axis=0)])
     elif engine is None:
         engine = make_rollout(task, backend=backend, num_rollouts=num_starts, layer=layer)
     batch = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], len(starts), axis=0), params)
