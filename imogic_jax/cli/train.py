@@ -43,6 +43,24 @@ def run_directory(config, hydra_output: Path) -> Path:
     return hydra_output
 
 
+_LISTED_SEEDS = 8  # more seeds than this are printed as a range and a summary
+
+
+def seeds_text(seeds) -> str:
+    """`seeds [0, 1, 2]`, or `seeds 0-1023 (1024)` for a sweep."""
+    seeds = list(seeds)
+    return f"seeds {seeds}" if len(seeds) <= _LISTED_SEEDS else f"seeds {seeds[0]}-{seeds[-1]} ({len(seeds)})"
+
+
+def success_text(final: dict) -> str:
+    """Each seed's final success rate, or their spread over a sweep (summary.json has each)."""
+    if len(final) <= _LISTED_SEEDS:
+        return ", ".join(f"seed {seed}: {rate:.2f}" for seed, rate in final.items())
+    rates = sorted(final.values())
+    return (f"mean {sum(rates) / len(rates):.2f}, median {rates[len(rates) // 2]:.2f}, min {rates[0]:.2f}, "
+            f"max {rates[-1]:.2f} over {len(rates)} seeds (each in summary.json)")
+
+
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig) -> None:
     """Validates the composed configuration, then trains (see the module docstring)."""
@@ -67,12 +85,12 @@ def main(cfg: DictConfig) -> None:
     if config.algo.name == "vices":
         from imogic_jax.baselines.ppo import train_vices as train
 
-        print(f"imogic_jax: {config.task}, VICES with Brax PPO, seeds {list(config.seeds)}; writing to {run_dir}",
+        print(f"imogic_jax: {config.task}, VICES with Brax PPO, {seeds_text(config.seeds)}; writing to {run_dir}",
               flush=True)
     else:
         from imogic_jax.training.trainer import train
 
-        print(f"imogic_jax: {config.task}, K={config.K}, beta={config.beta}, seeds {list(config.seeds)}, "
+        print(f"imogic_jax: {config.task}, K={config.K}, beta={config.beta}, {seeds_text(config.seeds)}, "
               f"backend {config.backend}; writing to {run_dir}", flush=True)
     try:
         summary = train(config, run_dir, log=lambda line: print(line, flush=True))
@@ -86,14 +104,14 @@ def main(cfg: DictConfig) -> None:
         fail(PROGRAM, error, status=1)
     if summary is not None and config.algo.name == "vices":
         final = summary["final_success_rate"]
-        print(f"done: final success rate {', '.join(f'seed {k}: {v:.2f}' for k, v in final.items())}; "
+        print(f"done: final success rate {success_text(final)}; "
               f"{summary['stability']['diverged']} of {summary['stability']['rollouts']} rollouts diverged "
               f"(VICES claims no stability); outputs in {run_dir}", flush=True)
     elif summary is not None:
         final = summary["final_success_rate"]
         stability = summary["stability"]
         certificate = stability.get("certificate_violations")
-        print(f"done: final success rate {', '.join(f'seed {k}: {v:.2f}' for k, v in final.items())}; "
+        print(f"done: final success rate {success_text(final)}; "
               f"of {stability['sampled_parameter_sets']} sampled parameter sets {stability['violations']} violate "
               f"eq. (6) and {'(not checked)' if certificate is None else certificate} fail the hold certificate; "
               f"{stability['energy_rises']} rollouts gained energy, {stability['diverged']} diverged; "

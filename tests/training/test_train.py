@@ -331,3 +331,13 @@ def test_hold_stability_reports_every_seed_of_a_run(tmp_path, capsys):
     for mode in ("off", "tank"):
         assert report["free_motion"][mode]["converged"] == [hold_stability.FREE_MOTION_STARTS] * 2
     assert hold_stability.main([str(tmp_path / "nothing-here")]) == 2
+
+
+def test_a_sweeps_console_lines_summarise_its_seeds():
+    from imogic_jax.cli.train import seeds_text, success_text
+
+    assert seeds_text(range(3)) == "seeds [0, 1, 2]"
+    assert seeds_text(range(5, 1029)) == "seeds 5-1028 (1024)"
+    assert success_text({"0": 1.0, "1": 0.5}) == "seed 0: 1.00, seed 1: 0.50"
+    assert success_text({str(seed): seed / 20 for seed in range(20)}) == (
+        "mean 0.47, median 0.50, min 0.00, max 0.95 over 20 seeds (each in summary.json)")
