@@ -110,11 +110,29 @@ def make_hold_spec(period: float, mobilities, goal_inertia, *, upper_period: flo
                       for value in (period, upper_period, physics_step, mobilities, inertia)))
 
 
+def _einsum(xp, subscripts: str, *operands):
+    """`einsum` at full float32 precision on every device.
+
+    JAX's default lets a GPU compute float32 products in TensorFloat-32 (10-bit mantissa), an
+    error of about 1e-3 relative: as large as the certificate's margin (CERTIFICATE_TOLERANCE).
+    """
+    if xp is np:
+        return np.einsum(subscripts, *operands)
+    return jnp.einsum(subscripts, *operands, precision=jax.lax.Precision.HIGHEST)
+
+
+def _matmul(xp, first, second):
+    """`first @ second` at full float32 precision on every device (see `_einsum`)."""
+    if xp is np:
+        return first @ second
+    return jnp.matmul(first, second, precision=jax.lax.Precision.HIGHEST)
+
+
 def damping_bound(params: IMogicParams):
     """D_max = D0 + sum_k sqrt(2 / (e l_k)) D_k (S7), an upper bound of Dbar(s); (D, D)."""
     xp = namespace(params)
     peaks = _WEIGHT_PEAK / xp.sqrt(params.sharpness)  # max_s w_k(s), (K,)
-    return params.base_damping + xp.einsum("k,kij->ij", peaks, params.damping)
+    return params.base_damping + _einsum(xp, "k,kij->ij", peaks, params.damping)
 
 
 def goal_stiffness(params: IMogicParams):
@@ -123,8 +141,8 @@ def goal_stiffness(params: IMogicParams):
     It is the Hessian on the side where every component is active; on any other side it is smaller.
     """
     xp = namespace(params)
-    pulls = xp.einsum("kij,kj->ki", params.stiffness, params.attractors)  # S_k mu_k
-    return params.base_stiffness + 2.0 * xp.einsum("ki,kj->ij", pulls, pulls)
+    pulls = _einsum(xp, "kij,kj->ki", params.stiffness, params.attractors)  # S_k mu_k
+    return params.base_stiffness + 2.0 * _einsum(xp, "ki,kj->ij", pulls, pulls)
 
 
 def _cholesky(xp, matrix):
@@ -174,7 +192,7 @@ def certificate(params: IMogicParams, spec: HoldSpec, *, tolerance: float = CERT
     # (C1): kappa_i = (T/2) lmax(U_i^1/2 D_max U_i^1/2) = (T/2) lmax(L_i^T D_max L_i), U_i = L_i L_i^T.
     damping = symmetric_part(xp, damping_bound(params))
     factors = _cholesky(xp, spec.mobilities)
-    scaled = xp.swapaxes(factors, -1, -2) @ damping @ factors
+    scaled = _matmul(xp, _matmul(xp, xp.swapaxes(factors, -1, -2), damping), factors)
     kappa = 0.5 * spec.period * xp.max(_largest_eigenvalue(xp, scaled))
     stiffness = goal_stiffness(params)
     local_ratio = 0.5 * spec.period * _largest_relative_eigenvalue(xp, stiffness, params.base_damping)

@@ -318,6 +318,20 @@ def test_the_certificate_is_the_same_in_jax_float32_and_numpy_float64():
         assert agree or close
 
 
+def test_every_product_of_the_certificate_asks_for_full_float32_precision():
+    """On a GPU, a float32 product left at JAX's default precision may run in TensorFloat-32,
+    whose error (about 1e-3) is as large as the certificate's margin."""
+    rng = np.random.default_rng(8)
+    inertia = random_spd(rng, 2, 1.0, 3.0)
+    spec = hold.make_hold_spec(PERIOD, np.stack([np.linalg.inv(inertia)] * 3), inertia, physics_step=0.002)
+    params = jax.tree.map(lambda leaf: jnp.asarray(leaf, jnp.float32), random_policy(rng, 2, 2))
+    program = jax.jit(lambda p: hold.certificate(p, spec)).lower(params).as_text()
+    products = [line for line in program.splitlines() if "dot_general" in line]
+    assert len(products) >= 4, program
+    for line in products:
+        assert "precision = [HIGHEST, HIGHEST]" in line, line
+
+
 def test_held_radius_under_jit_and_vmap_runs_on_the_host():
     pairs = [example_pair(angle) for angle in (0.0, np.pi / 2)]
     stiffness = jnp.asarray(np.stack([p.base_stiffness for p in pairs]), jnp.float32)

@@ -25,7 +25,7 @@ from imogic_jax import hold, policy, search
 from imogic_jax.deployment import CheckpointError, certify, params_to_json, task_hold_record
 from imogic_jax.initialization import hold_spec, initial_search_state
 from imogic_jax.program_cache import cached_program
-from imogic_jax.rollout import Layer, RolloutFn, Rollouts, make_rollout
+from imogic_jax.rollout import Layer, RolloutFn, Rollouts, make_rollout, resolve_backend
 from imogic_jax.tasks import Task, make_task
 from imogic_jax.training import artifacts, distributed
 from imogic_jax.training.checkpoint import Checkpointer
@@ -503,7 +503,11 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    tick = time.perf_counter()
     trainer = Trainer(config, run_dir, log=log)
+    if isinstance(trainer.engine, RolloutFn):  # (a robot's session logs its own start)
+        log(f"{trainer.engine.num_rollouts} rollouts an iteration on the {resolve_backend(config.backend)} engine, "
+            f"set up in {time.perf_counter() - tick:.1f} s")
     try:
         return _train(trainer, config, run_dir, log)
     finally:
