@@ -203,8 +203,8 @@ def rollouts_from_starts(task: Task, params: policy.IMogicParams, *, backend: st
     when it has room for them, the rest of its batch repeating the nominal start; it saves
     building and compiling one for this batch size. An engine that computes its batch group by
     group (the native engine) runs them on the fewest whole groups instead, with the same
-    compiled program and so the same numbers: on a CPU, the rest of a 64-search batch cost as
-    much as a training iteration.
+    compiled program and so the same numbers, on one device (a group or two are not worth
+    splitting): on a CPU, the rest of a 64-search batch cost as much as a training iteration.
     """
     rng = np.random.default_rng(seed)
     random_starts = task.sample_initial_qpos(rng, num_random_starts) if engine is None else np.empty((0, task.model.nq))
@@ -213,7 +213,7 @@ def rollouts_from_starts(task: Task, params: policy.IMogicParams, *, backend: st
     if engine is None and reuse is not None and reuse.num_rollouts >= num_starts:
         rows = -(-num_starts // reuse.group_size) * reuse.group_size
         engine = reuse if reuse.group_size == 1 or rows == reuse.num_rollouts else make_rollout(
-            task, backend=backend, num_rollouts=rows, layer=layer, group_size=reuse.group_size)
+            task, backend=backend, num_rollouts=rows, layer=layer, group_size=reuse.group_size, sharding="never")
         starts = np.concatenate([starts, np.repeat(starts[:1], engine.num_rollouts - num_starts, axis=0)])
     elif engine is None:
         engine = make_rollout(task, backend=backend, num_rollouts=num_starts, layer=layer)
