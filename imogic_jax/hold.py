@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
+from imogic_jax import small_cholesky
 from imogic_jax.arrays import Array
 from imogic_jax.policy import IMogicParams, is_stable, namespace
 from imogic_jax.symmetric_eigenvalues import symmetric_eigenvalues, symmetric_part
@@ -148,14 +149,23 @@ def goal_stiffness(params: IMogicParams):
 def _cholesky(xp, matrix):
     """The Cholesky factor of the symmetric part; NaN where it is not positive definite.
 
-    JAX returns NaN there; NumPy would raise, so its matrices are factored one by one.
+    JAX's (`small_cholesky`: LAPACK on a CPU, written out elsewhere) gives NaN there; NumPy would
+    raise, so its matrices are factored one by one.
     """
     if xp is np:
         try:
             return np.linalg.cholesky(symmetric_part(np, matrix))
         except np.linalg.LinAlgError:
             return np.full(np.shape(matrix), np.nan)
-    return jnp.linalg.cholesky(symmetric_part(jnp, matrix))
+    return small_cholesky.cholesky(matrix)
+
+
+def _whiten(xp, factor, matrix):
+    """L^-1 sym(matrix) L^-T for the Cholesky factor L of a metric."""
+    if xp is np:
+        left = np.linalg.solve(factor, symmetric_part(np, matrix))
+        return np.linalg.solve(factor, np.swapaxes(left, -1, -2))
+    return small_cholesky.whiten(factor, matrix)
 
 
 def _largest_eigenvalue(xp, matrix):
@@ -170,10 +180,7 @@ def _largest_relative_eigenvalue(xp, matrix, metric):
 
     NaN when `metric` is not positive definite.
     """
-    factor = _cholesky(xp, metric)
-    left = xp.linalg.solve(factor, symmetric_part(xp, matrix))
-    whitened = xp.linalg.solve(factor, xp.swapaxes(left, -1, -2))
-    return _largest_eigenvalue(xp, whitened)
+    return _largest_eigenvalue(xp, _whiten(xp, _cholesky(xp, metric), matrix))
 
 
 def certificate(params: IMogicParams, spec: HoldSpec, *, tolerance: float = CERTIFICATE_TOLERANCE
@@ -197,10 +204,8 @@ def certificate(params: IMogicParams, spec: HoldSpec, *, tolerance: float = CERT
     stiffness = goal_stiffness(params)
     local_ratio = 0.5 * spec.period * _largest_relative_eigenvalue(xp, stiffness, params.base_damping)
     local_damping = params.base_damping + 0.5 * spec.physics_step * stiffness
-    inertia_factor = _cholesky(xp, spec.goal_inertia)
-    half_whitened = xp.linalg.solve(inertia_factor, symmetric_part(xp, local_damping))  # L^-1 D
     local_kappa = 0.5 * spec.upper_period * _largest_eigenvalue(
-        xp, xp.linalg.solve(inertia_factor, xp.swapaxes(half_whitened, -1, -2)))
+        xp, _whiten(xp, _cholesky(xp, spec.goal_inertia), local_damping))
     stable = is_stable(params)
     limit = 1.0 - tolerance
     # NaN (an indefinite D0) compares False: not certified.

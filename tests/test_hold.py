@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg
 import scipy.optimize
 
-from imogic_jax import hold, policy, symmetric_eigenvalues
+from imogic_jax import hold, policy, small_cholesky, symmetric_eigenvalues
 
 MASS, PERIOD, STIFFNESS = 2.04, 0.01, 3300.0  # the block, 100 Hz, the learned Task 1 stiffness
 
@@ -267,14 +267,17 @@ def random_policy(rng, dim, num_components, *, near_boundary=False):
         np.exp(rng.uniform(-3, 3, num_components)))
 
 
-@pytest.fixture(params=["lapack", "jacobi"])
-def eigenvalue_method(request, monkeypatch):
-    """The stability checks' eigenvalues by either method (on a GPU they use Jacobi's)."""
-    monkeypatch.setattr(symmetric_eigenvalues, "default_method", lambda: request.param)
+@pytest.fixture(params=["cpu", "accelerator"])
+def linear_algebra(request, monkeypatch):
+    """The stability checks' linear algebra as on a CPU (LAPACK) or as on a GPU (Jacobi's
+    eigenvalues, written-out Cholesky factors and whitening)."""
+    accelerator = request.param == "accelerator"
+    monkeypatch.setattr(symmetric_eigenvalues, "default_method", lambda: "jacobi" if accelerator else "lapack")
+    monkeypatch.setattr(small_cholesky, "default_method", lambda: "unrolled" if accelerator else "lapack")
     return request.param
 
 
-@pytest.mark.usefixtures("eigenvalue_method")
+@pytest.mark.usefixtures("linear_algebra")
 @pytest.mark.parametrize("dim", [2, 3, 6])
 def test_the_certificate_never_certifies_an_unstable_held_loop(dim):
     """Over random sets (spanning stiffnesses 1-5000 N/m, dampings 0.1-300 N s/m, masses
@@ -299,7 +302,7 @@ def test_the_certificate_never_certifies_an_unstable_held_loop(dim):
     assert certified >= 100
 
 
-@pytest.mark.usefixtures("eigenvalue_method")
+@pytest.mark.usefixtures("linear_algebra")
 def test_the_certificate_is_the_same_in_jax_float32_and_numpy_float64():
     rng = np.random.default_rng(7)
     inertia = random_spd(rng, 2, 1.0, 3.0)
