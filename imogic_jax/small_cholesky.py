@@ -16,7 +16,9 @@ methods give NaN where the matrix is not positive definite (a pivot <= 0 or NaN)
 comparison of the certificate refuses. The method follows the eigenvalues' rule
 (`symmetric_eigenvalues.default_method`): LAPACK where JAX computes on the CPU, the written-out
 forms elsewhere. The tests check the written-out forms on the CPU against float64 and inside the
-certificate.
+certificate. Measured on an H200 (`python -m benchmarks.sampler_parts --num-seeds 1024`,
+BENCHMARKS.md): the certificate of 245,760 block Task 2 candidates 8.0 ms against 9.0 ms with
+cuSOLVER's and cuBLAS's batched calls, the whole sampler of 1024 searches 22.6 against 24.4 ms.
 """
 
 import jax

@@ -84,3 +84,17 @@ def test_the_trace_summary_names_a_directory_without_a_trace(tmp_path):
     result = subprocess.run([sys.executable, "-m", "benchmarks.trace_summary", str(tmp_path)], cwd=REPO,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "no perfetto_trace.json.gz below" in result.stderr, result.stderr
+
+
+def test_the_sampler_parts_are_timed_with_either_way_of_the_certificates_linear_algebra(tmp_path):
+    from benchmarks import sampler_parts
+    from imogic_jax import small_cholesky
+
+    sampler_parts.main(["--num-seeds", "1", "--repeats", "1", "--out", str(tmp_path)])
+    document = json.loads((tmp_path / "sampler_parts.json").read_text())
+    expected = {"iteration_keys", "draws", "is_stable", *(f"{part}_{method}" for part in ("ask", "certificate")
+                                                           for method in small_cholesky.METHODS)}
+    assert set(document["parts"]) == expected
+    assert all(timing["median_s"] > 0 for timing in document["parts"].values())
+    assert small_cholesky.default_method() == "lapack"  # restored
+    assert "| ask_unrolled |" in (tmp_path / "sampler_parts.md").read_text()
