@@ -124,7 +124,8 @@ def _certified_members(population: policy.IMogicParams, spec: hold.HoldSpec) -> 
 
 
 # fold_in(key_s, i) of every seed's key in one call: eager calls, one per seed, took 0.26 s an
-# iteration at 1024 seeds on a 2-core CPU (and more on a GPU, where each is a launch).
+# iteration at 1024 seeds on a 2-core CPU, and most of the 1.4 s of an iteration's ask on an
+# H200, where the sampler itself takes 24 ms (BENCHMARKS.md).
 _fold_iteration = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
 
 
@@ -156,8 +157,8 @@ def _per_seed_figures(rollouts: Rollouts, num_seeds: int) -> dict[str, jax.Array
 
     Returns (num_seeds,) arrays (distance_max: (num_seeds, N_s)); a figure over no rollout is
     +-inf or NaN, which the records write as null. Vectorised over the seeds, and computed where
-    the rollouts are: on a GPU, 1024 searches' paths cost 0.2 s an iteration to bring to the host
-    whole, their figures a few kilobytes.
+    the rollouts are, so that only the figures (kilobytes) leave a GPU, not the 1024 searches'
+    paths (tens of megabytes: the records took 0.21 s an iteration on an H200 when they did).
     """
     rollouts = _split_seeds(rollouts, num_seeds)
     kept = ~rollouts.diverged
