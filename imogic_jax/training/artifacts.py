@@ -236,7 +236,7 @@ def evaluate_deployed(rollouts: Rollouts, kind: str, certificate: dict[str, Any]
 
 def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogicParams, *,
            wall_s: float, certificate: dict[str, Any] | None = None, engine: Callable | None = None,
-           reuse: RolloutFn | None = None) -> dict[str, Any]:
+           reuse: RolloutFn | None = None, metrics_by_seed: MetricsBySeed | None = None) -> dict[str, Any]:
     """Evaluates the deployed policy, draws the figures and the video, writes summary.json.
 
     Args:
@@ -249,6 +249,8 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
         engine: the engine that evaluates the deployed policy instead of a simulation (a robot:
             once, from its start).
         reuse: training's simulation engine, used for the evaluation where it has room.
+        metrics_by_seed: the run's records as `records.read_metrics` gives them (the trainer's,
+            in memory: at 1024 searches the file takes a second to parse); None: read.
 
     Returns:
         summary.json's content.
@@ -258,7 +260,8 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
     rollouts = rollouts_from_starts(task, deploy, backend=config.backend, num_random_starts=config.num_random_starts,
                                     seed=config.seed, layer=Layer.from_mode(config.passivity, config.tank_capacity),
                                     engine=engine, reuse=reuse)
-    metrics_by_seed = read_metrics(run_dir)
+    if metrics_by_seed is None:
+        metrics_by_seed = read_metrics(run_dir)
     if config.figures:
         draw_figures(run_dir / FIGURES_DIR, task, metrics_by_seed[config.seed], metrics_by_seed, deploy, rollouts,
                      first=_load_first_iteration(run_dir))

@@ -28,6 +28,7 @@ from imogic_jax.program_cache import cached_program
 from imogic_jax.rollout import Layer, RolloutFn, Rollouts, make_rollout, resolve_backend
 from imogic_jax.tasks import Task, make_task
 from imogic_jax.training import artifacts, distributed
+from imogic_jax.training.background import BackgroundWriter
 from imogic_jax.training.checkpoint import Checkpointer
 from imogic_jax.training.config import TrainConfig
 from imogic_jax.training.records import METRICS_FILE, progress_line, truncate_metrics
@@ -134,8 +135,13 @@ def _on_device(tree: Any) -> Any:
     return jax.device_put(tree, jax.local_devices()[0])
 
 
-def _stack(trees: list[Any]) -> Any:
-    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
+def _repeat(tree: Any, count: int) -> Any:
+    """`tree` with every leaf repeated along a new leading axis of `count`, as host arrays.
+
+    In NumPy, then moved in one transfer per leaf: stacking `count` device arrays took 3 s at
+    1024 seeds on a 2-core CPU.
+    """
+    return jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], count, axis=0), tree)
 
 
 def _split_seeds(tree: Any, num_seeds: int) -> Any:
@@ -275,7 +281,7 @@ class Trainer:
         Committed to it as `tell`'s results are, so that the first `ask` runs the program later
         ones run (a saved program loads once per input signature: `program_cache`).
         """
-        return _on_device(_stack([initial_state(self.config, self.task, self.hold_spec)] * self.num_local))
+        return _on_device(_repeat(initial_state(self.config, self.task, self.hold_spec), self.num_local))
 
     def meta(self, state: search.SearchState, population: policy.IMogicParams | None = None,
              returns: np.ndarray | None = None) -> dict[str, Any]:
@@ -544,13 +550,17 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
     history = _records_by_iteration(metrics_path) if primary else []
     saved = done
     local_state, state = state, distributed.gather(state)  # this process's searches; every search
-    with _Interrupt() as interrupt, (metrics_path.open("a") if primary else contextlib.nullcontext()) as metrics_file:
+    # (The writer leaves the block first: its last writes are done before the file closes.)
+    with (_Interrupt() as interrupt, (metrics_path.open("a") if primary else contextlib.nullcontext()) as metrics_file,
+          (BackgroundWriter() if primary else contextlib.nullcontext()) as writer):
         for iteration in range(done, config.iterations):
             tick = time.perf_counter()
             try:
                 local_state, population, rollouts, metrics = trainer.step(local_state, iteration)
             except Exception:
                 if primary and iteration > saved:  # keep the iterations done since the last checkpoint
+                    assert writer is not None
+                    writer.wait()
                     trainer.checkpointer.save(iteration, state, trainer.meta(state))
                 raise
             # Every search's results on every process (one process: as they are).
@@ -559,18 +569,17 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
             history.append(records)
             stopping = learned(config, history)
             if primary:
-                assert metrics_file is not None
-                # Metrics before the checkpoint: a kill in between leaves a record that resume drops.
-                metrics_file.writelines(json.dumps(record) + "\n" for record in records)
-                metrics_file.flush()
+                assert metrics_file is not None and writer is not None
+                writer.submit(_write_records, metrics_file, records)
                 if iteration == 0:
                     artifacts.save_first_iteration(run_dir, population, rollouts)
                 if iteration < artifacts.EXPLORATION_ITERATIONS:  # (the paths leave the device only then)
-                    per_seed = np.asarray(rollouts.s)[..., :3].reshape(
-                        trainer.num_seeds, -1, *rollouts.s.shape[1:2], min(trainer.task.dim, 3))
-                    artifacts.add_exploration(run_dir, iteration + 1, dict(zip(config.seeds, per_seed, strict=True)))
+                    writer.submit(_write_exploration, run_dir, iteration + 1, config.seeds, rollouts.s,
+                                  min(trainer.task.dim, 3))
             if primary and (interrupt.requested or stopping or iteration + 1 == config.iterations
                             or (iteration + 1) % config.checkpoint_every == 0):
+                assert writer is not None
+                writer.wait()  # metrics before the checkpoint: a kill in between leaves records resume drops
                 trainer.checkpointer.save(iteration + 1, state, trainer.meta(
                     state, population, np.asarray(rollouts.total_return).reshape(trainer.num_seeds, -1)))
                 saved = iteration + 1
@@ -589,7 +598,28 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
     simulation = trainer.engine if isinstance(trainer.engine, RolloutFn) else None
     return artifacts.finish(run_dir, config, trainer.task, deploy, wall_s=time.perf_counter() - started,
                             certificate=trainer.meta(state).get("certificate"),
-                            engine=trainer.engine if simulation is None else None, reuse=simulation)
+                            engine=trainer.engine if simulation is None else None, reuse=simulation,
+                            metrics_by_seed=_by_seed(config.seeds, history))
+
+
+def _write_records(metrics_file: Any, records: list[dict[str, Any]]) -> None:
+    """Appends an iteration's records to metrics.jsonl, one JSON line per seed, and flushes."""
+    metrics_file.writelines(json.dumps(record) + "\n" for record in records)
+    metrics_file.flush()
+
+
+def _write_exploration(run_dir: Path, iteration: int, seeds: tuple[int, ...], paths: jax.Array, axes: int) -> None:
+    """Adds iteration `iteration`'s paths (`Rollouts.s`, (num_seeds * N_s, T', D)) to exploration.npz.
+
+    Their first `axes` coordinates, per seed.
+    """
+    per_seed = np.asarray(paths)[..., :axes].reshape(len(seeds), -1, paths.shape[1], axes)
+    artifacts.add_exploration(run_dir, iteration, dict(zip(seeds, per_seed, strict=True)))
+
+
+def _by_seed(seeds: tuple[int, ...], history: list[list[dict[str, Any]]]) -> dict[int, list[dict[str, Any]]]:
+    """The records of `history` (one list of per-seed records per iteration) by seed, as `read_metrics`."""
+    return {seed: [records[index] for records in history] for index, seed in enumerate(seeds)}
 
 
 def _records_by_iteration(metrics_path: Path) -> list[list[dict[str, Any]]]:

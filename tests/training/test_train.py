@@ -16,8 +16,9 @@ from hydra.errors import ConfigCompositionException, MissingConfigException
 
 from imogic_jax import deployment, search
 from imogic_jax.cli.train import compose_config
-from imogic_jax.training import checkpoint
+from imogic_jax.training import artifacts, checkpoint
 from imogic_jax.training.config import TrainConfig
+from imogic_jax.training.records import read_metrics
 from imogic_jax.training.trainer import train
 
 REPO = Path(__file__).resolve().parents[2]
@@ -59,6 +60,11 @@ def test_three_iterations_write_every_output(task, tmp_path, caplog):
     assert [record["rollouts"] for record in records] == [15, 30, 45]
     stored = json.loads((tmp_path / "summary.json").read_text())
     assert stored == json.loads(json.dumps(summary))
+    # The summary is made from the records in memory; the file's records give the same one.
+    from_file = artifacts.run_summary(config, read_metrics(tmp_path), stored["deployed_policy"], stored["wall_s"])
+    assert json.loads(json.dumps(from_file)) == stored
+    paths = artifacts.load_exploration(tmp_path)[config.seed]  # written by the background writer
+    assert len(paths) == 3 and paths[0].shape[0] == config.num_samples
     for key in ("config", "final_success_rate", "best_success_rate", "iterations_to_80", "stability",
                 "wall_s", "versions", "device"):
         assert key in stored
