@@ -5,18 +5,24 @@ One jitted `lax.scan` over control steps carries the whole batch: per step it re
 formulas the native engine applies to its C fields), evaluates the shared
 `batched_control_step`, and advances every simulation by `num_substeps` calls of `mjx.step`
 under `vmap` (one Warp launch over all worlds), followed by one `forward` that makes the fields
-current at the new state (MuJoCo's step computes them before it integrates). Runs in float32
-on a CUDA device, or on the CPU through Warp's CPU kernels (slow; for tests).
+current at the new state (MuJoCo's step computes them before it integrates). That forward runs
+with contacts and constraints disabled: the readings (kinematics, Jacobians, inertia, bias and
+passive forces) do not depend on them, and the next step computes both again from the state
+(its solver's warm start, `qacc_warmstart`, is written by the integrator, not by a forward), so
+the rollouts are those of the full forward without its collision detection and solve. Runs in
+float32 on a CUDA device, or on the CPU through Warp's CPU kernels (slow; for tests).
 
 Warp allocates contacts for all worlds together and constraint rows per world: the task's
-`warp_capacity` gives both per world. A rollout that needs more than was allocated raises
-`WarpCapacityError` naming the count it reached, never returns physics with contacts dropped.
+`warp_capacity` gives both per world. The counts are checked after every physics step; a
+rollout that needs more than was allocated raises `WarpCapacityError` naming the count it
+reached, never returns physics with contacts dropped.
 """
 
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from jax import lax
 
 from imogic_jax.policy import IMogicParams
@@ -26,6 +32,9 @@ from imogic_jax.rollout.readings import FIELDS, FieldReader
 from imogic_jax.rollout.step import Layer, batched_control_step, initial_tank
 from imogic_jax.rollout.summary import Rollouts, summarize_records
 from imogic_jax.tasks.base import Task
+
+# The forward that makes the fields current for the readings skips collision and the solve.
+_NO_CONTACTS_OR_CONSTRAINTS = int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
 
 
 class WarpCapacityError(RuntimeError):
@@ -74,21 +83,29 @@ class WarpRollout:
 
         quiet = OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
         model = model.tree_replace({"opt._impl.warn_overflow": int(quiet)})
+        smooth = model.tree_replace({"opt.disableflags": int(model.opt.disableflags) | _NO_CONTACTS_OR_CONSTRAINTS})
         template = mjx.make_data(mj_model, impl="warp", naconmax=worlds * contacts, njmax=rows)
         num_substeps = task.timing.num_substeps
         read = FieldReader(task.model, task.site_id, task.body_id)
         step = jax.vmap(mjx.step, in_axes=(None, 0))
         forward = jax.vmap(mjx.forward, in_axes=(None, 0))
 
-        def physics(data: mjx.Data) -> mjx.Data:
-            return forward(model, lax.fori_loop(0, num_substeps, lambda _, d: step(model, d), data))
-
         def usage(data: mjx.Data) -> _Usage:
+            """The contacts and rows of the step that made `data` (its forward's)."""
             rows = data._impl.nefc.reshape(-1)
             return _Usage(jnp.broadcast_to(jnp.max(data._impl.nacon), rows.shape), rows)
 
+        def physics(data: mjx.Data, most: _Usage) -> tuple[mjx.Data, _Usage]:
+            def substep(_, carry):
+                data, most = carry
+                data = step(model, data)
+                return data, _Usage(*(jnp.maximum(a, b) for a, b in zip(most, usage(data), strict=True)))
+
+            data, most = lax.fori_loop(0, num_substeps, substep, (data, most))
+            return forward(smooth, data), most
+
         def batch(params: IMogicParams, initial_qpos: jax.Array) -> tuple[Rollouts, _Usage]:
-            start = forward(model, jax.vmap(lambda q: template.replace(qpos=q))(initial_qpos))
+            start = forward(smooth, jax.vmap(lambda q: template.replace(qpos=q))(initial_qpos))
 
             def control(carry, step_flags):
                 data, previous_wrench, tank, alive, most = carry
@@ -103,9 +120,7 @@ class WarpRollout:
                 # iteration limit for the whole batch.
                 data = jax.vmap(lambda d, s, a: d.where(~a, s))(data, start, alive)
                 data = data.replace(ctrl=jnp.where(alive[:, None], ctrl, 0.0).astype(data.ctrl.dtype))
-                data = lax.cond(is_final, lambda d: d, physics, data)
-                now = usage(data)
-                most = _Usage(*(jnp.maximum(a, b) for a, b in zip(most, now, strict=True)))
+                data, most = lax.cond(is_final, lambda d, m: (d, m), physics, data, most)
                 return (data, wrench, tank, alive, most), record
 
             readings = read(_fields(start), jnp)
@@ -113,7 +128,7 @@ class WarpRollout:
             wrench = jnp.zeros((initial_qpos.shape[0], task.dim), initial_qpos.dtype)
             alive = jnp.ones(initial_qpos.shape[0], bool)
             steps = jnp.arange(horizon + 1)
-            carry = (start, wrench, tank, alive, usage(start))
+            carry = (start, wrench, tank, alive, usage(start))  # (zeros: no contacts yet)
             (*_, most), records = lax.scan(control, carry, (steps == 0, steps == horizon))
             records = jax.tree.map(lambda leaf: jnp.swapaxes(leaf, 0, 1), records)  # (B, T + 1, ...)
             return summarize_records(records, decimation=decimation), most
