@@ -8,8 +8,10 @@ iteration):
 
 - **the whole training**: `python -m experiments.train task=... num_seeds=N iterations=50
   video=false figures=false` in its own process, its process wall time (start-up, compilation
-  and the final evaluation included), the training loop's time (`summary.json`), the first
-  iteration and the median of the others (`wall_s` of metrics.jsonl);
+  and the final evaluation included), the iterations' time (`training_wall_s` of `summary.json`),
+  the first iteration and the median of the others (`wall_s` of metrics.jsonl), the host's time
+  between the iterations (`loop_wall_s` less `training_wall_s`) and after them (the final
+  evaluation and summary: `wall_s` less `loop_wall_s`);
 - **by phase** (in this process, `--phase-iterations` iterations after one that compiles,
   medians): the certified sampler (`ask`), the guards that re-check every sampled set (eq. (6)
   and the hold certificate), the rollouts, the update (`tell`) and the host's records
@@ -53,7 +55,9 @@ def whole_training(task: str, backend: str, num_seeds: int, iterations: int) -> 
     walls = {record["iteration"]: record["wall_s"] for record in records}
     later = [walls[i] for i in sorted(walls)[1:]]
     return {"process_wall_s": process_s, "training_wall_s": summary["training_wall_s"],
-            "first_iteration_s": walls[min(walls)], "iteration_s": statistics.median(later) if later else None}
+            "first_iteration_s": walls[min(walls)], "iteration_s": statistics.median(later) if later else None,
+            "between_iterations_s": summary["loop_wall_s"] - summary["training_wall_s"],
+            "after_loop_s": summary["wall_s"] - summary["loop_wall_s"]}
 
 
 def _timed(phase: str, call: Callable[[], Any]) -> tuple[float, Any]:
@@ -107,9 +111,10 @@ def _one_iteration(trainer: Trainer, state: Any, iteration: int) -> tuple[dict[s
 
 def markdown(document: dict[str, Any]) -> str:
     lines = [f"Device: {document['device']}; task {document['task']}, backend {document['backend']}", "",
-             "| searches | rollouts an iteration | process wall [s] | training loop [s] | first iteration [s] | "
-             "iteration [s] | " + " | ".join(f"{phase} [s]" for phase in PHASES) + " |",
-             "|---" * (6 + len(PHASES)) + "|"]
+             "| searches | rollouts an iteration | process wall [s] | iterations [s] | first iteration [s] | "
+             "iteration [s] | between iterations [s] | after them [s] | "
+             + " | ".join(f"{phase} [s]" for phase in PHASES) + " |",
+             "|---" * (8 + len(PHASES)) + "|"]
     for row in document["rows"]:
         whole, phases = row.get("whole") or {}, row.get("phases") or {}
 
@@ -118,7 +123,8 @@ def markdown(document: dict[str, Any]) -> str:
 
         lines.append(f"| {row['num_seeds']} | {row['num_seeds'] * 15} | {cell(whole.get('process_wall_s'))} | "
                      f"{cell(whole.get('training_wall_s'))} | {cell(whole.get('first_iteration_s'))} | "
-                     f"{cell(whole.get('iteration_s'))} | " + " | ".join(cell(phases.get(p)) for p in PHASES) + " |")
+                     f"{cell(whole.get('iteration_s'))} | {cell(whole.get('between_iterations_s'))} | "
+                     f"{cell(whole.get('after_loop_s'))} | " + " | ".join(cell(phases.get(p)) for p in PHASES) + " |")
     return "\n".join(lines)
 
 

@@ -137,14 +137,16 @@ def success_outcomes(metrics_by_seed: MetricsBySeed, rollouts_per_iteration: int
 
 
 def run_summary(config: TrainConfig, metrics_by_seed: MetricsBySeed, evaluation: dict[str, Any],
-                wall_s: float) -> dict[str, Any]:
+                wall_s: float, loop_wall_s: float | None = None) -> dict[str, Any]:
     """summary.json's content: outcomes per seed, the stability counts, provenance.
 
     Args:
         config: the run's configuration.
         metrics_by_seed: the run's metrics.jsonl (`records.read_metrics`).
         evaluation: the deployed policy's evaluation (`evaluate_deployed`).
-        wall_s: the run's wall time (s).
+        wall_s: the run's wall time (s): its training loop and the final evaluation.
+        loop_wall_s: of it, the training loop's (s): the iterations (each one's `wall_s` in the
+            records) and the host's work between them (metrics lines, checkpoints).
 
     Returns:
         A JSON-ready dict.
@@ -169,6 +171,7 @@ def run_summary(config: TrainConfig, metrics_by_seed: MetricsBySeed, evaluation:
         },
         "deployed_policy": evaluation,
         "training_wall_s": sum(record["wall_s"] for record in metrics_by_seed[config.seed]),
+        "loop_wall_s": loop_wall_s,
         "wall_s": wall_s,
         "versions": versions(),
         "device": device_description(),
@@ -244,7 +247,7 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
         config: the run's configuration.
         task: the task.
         deploy: the deployed parameter set (one set, no batch axis).
-        wall_s: the training's wall time so far (s).
+        wall_s: the training loop's wall time (s).
         certificate: the deployed policy's hold certificate (`deployment.certify`), if any.
         engine: the engine that evaluates the deployed policy instead of a simulation (a robot:
             once, from its start).
@@ -271,7 +274,7 @@ def finish(run_dir: Path, config: TrainConfig, task: Task, deploy: policy.IMogic
         video.render_rollout(task.model, np.asarray(rollouts.qpos[0]), run_dir / FIGURES_DIR / "rollout.gif",
                              fps=round(1.0 / task.timing.control_dt), camera="overview")
     summary = run_summary(config, metrics_by_seed, evaluate_deployed(rollouts, config.deploy, certificate),
-                          wall_s + time.perf_counter() - tick)
+                          wall_s + time.perf_counter() - tick, loop_wall_s=wall_s)
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     return summary
 

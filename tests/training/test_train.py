@@ -61,8 +61,10 @@ def test_three_iterations_write_every_output(task, tmp_path, caplog):
     stored = json.loads((tmp_path / "summary.json").read_text())
     assert stored == json.loads(json.dumps(summary))
     # The summary is made from the records in memory; the file's records give the same one.
-    from_file = artifacts.run_summary(config, read_metrics(tmp_path), stored["deployed_policy"], stored["wall_s"])
+    from_file = artifacts.run_summary(config, read_metrics(tmp_path), stored["deployed_policy"], stored["wall_s"],
+                                      loop_wall_s=stored["loop_wall_s"])
     assert json.loads(json.dumps(from_file)) == stored
+    assert stored["training_wall_s"] <= stored["loop_wall_s"] <= stored["wall_s"]
     paths = artifacts.load_exploration(tmp_path)[config.seed]  # written by the background writer
     assert len(paths) == 3 and paths[0].shape[0] == config.num_samples
     for key in ("config", "final_success_rate", "best_success_rate", "iterations_to_80", "stability",
