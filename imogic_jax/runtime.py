@@ -3,6 +3,7 @@
 They apply on request only: no module of the library changes global state when it is imported.
 """
 
+import gc
 import logging
 import os
 
@@ -48,3 +49,14 @@ def configure_runtime(*, min_compile_time_s: float = 0.0) -> None:
     # the engines flag those rollouts (metrics.jsonl: `diverged`), so keep them out of the console.
     mujoco_log = logging.getLogger("mujoco")
     mujoco.set_mju_user_warning(lambda message: mujoco_log.debug(message))
+
+
+def freeze_before_exit() -> None:
+    """Spares the interpreter's exit its final garbage collections over every object (`gc.freeze`).
+
+    For an entry point about to return. Importing MJX with MuJoCo Warp leaves some 800,000
+    tracked objects (Warp's parsed kernels), and the collections of the interpreter's shutdown
+    traverse them all: 2.5 s on a 2-core CPU, 0.2 s frozen. The memory goes back to the system
+    with the process.
+    """
+    gc.freeze()

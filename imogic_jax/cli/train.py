@@ -72,7 +72,7 @@ def main(cfg: DictConfig) -> None:
         run_dir = run_directory(config, Path(HydraConfig.get().runtime.output_dir))
     except (ValueError, TypeError) as error:
         fail(PROGRAM, error)
-    from imogic_jax.runtime import configure_runtime
+    from imogic_jax.runtime import configure_runtime, freeze_before_exit
     from imogic_jax.training import distributed
 
     if config.distributed.active:
@@ -116,6 +116,7 @@ def main(cfg: DictConfig) -> None:
               f"eq. (6) and {'(not checked)' if certificate is None else certificate} fail the hold certificate; "
               f"{stability['energy_rises']} rollouts gained energy, {stability['diverged']} diverged; "
               f"figures in {run_dir / 'figures'}", flush=True)
+    freeze_before_exit()
 
 
 if __name__ == "__main__":
