@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -98,3 +99,24 @@ def test_the_sampler_parts_are_timed_with_either_way_of_the_certificates_linear_
     assert all(timing["median_s"] > 0 for timing in document["parts"].values())
     assert small_cholesky.default_method() == "lapack"  # restored
     assert "| ask_unrolled |" in (tmp_path / "sampler_parts.md").read_text()
+
+
+def test_the_loop_overhead_runs_the_trainers_loop_with_a_stand_in_engine(tmp_path):
+    from benchmarks import loop_overhead
+
+    loop_overhead.main(["--num-seeds", "1", "--iterations", "2", "--out", str(tmp_path)])
+    document = json.loads((tmp_path / "loop_overhead.json").read_text())
+    (row,) = document["rows"]
+    assert row["rollouts_an_iteration"] == 15 and row["iterations"] == 2
+    assert all(row[key] >= 0 for key in ("set_up_s", "between_iterations_s", "gap_median_s", "after_loop_s"))
+    assert row["first_iteration_s"] > 0 and row["iteration_s"] > 0
+    assert row["set_up_s"] + row["first_iteration_s"] + row["iteration_s"] <= row["total_s"]
+    assert "| 1 | 15 |" in (tmp_path / "loop_overhead.md").read_text()
+
+
+def test_the_loop_overhead_refuses_a_single_iteration(capsys):
+    from benchmarks import loop_overhead
+
+    with pytest.raises(SystemExit):
+        loop_overhead.main(["--iterations", "1"])
+    assert "--iterations >= 2" in capsys.readouterr().err

@@ -227,7 +227,13 @@ class _Interrupt:
 class Trainer:
     """Holds what one run builds once (task, compiled functions, engine, checkpointer)."""
 
-    def __init__(self, config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = print):
+    def __init__(self, config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = print,
+                 engine: Callable[..., Rollouts] | None = None):
+        """Builds the run's task, compiled functions, checkpointer and engine.
+
+        `engine` rolls out instead of the configured backend (a stand-in for benchmarks of the
+        loop itself); it is called as a `RolloutFn` of num_seeds * N_s rollouts is.
+        """
         self.config = config
         self.run_dir = Path(run_dir)
         self.log = log
@@ -249,7 +255,7 @@ class Trainer:
         self._hold_record: dict[str, Any] | None = None
         self.checkpointer = Checkpointer(self.run_dir, keep=config.checkpoints_to_keep)
         try:  # last: on a robot it starts the session, which close() ends
-            self.engine = self._make_engine()
+            self.engine = self._make_engine() if engine is None else engine
         except BaseException:
             self.checkpointer.close()
             raise
@@ -497,13 +503,16 @@ def learned(config: TrainConfig, history: list[list[dict[str, Any]]]) -> bool:
     return True
 
 
-def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = print) -> dict[str, Any] | None:
+def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = print,
+          engine: Callable[..., Rollouts] | None = None) -> dict[str, Any] | None:
     """Runs (or resumes) training in `run_dir`; returns the summary, or None if interrupted.
 
     Args:
         config: the validated configuration.
         run_dir: where metrics.jsonl, summary.json, checkpoints/ and figures/ go.
         log: receives one progress line per iteration.
+        engine: rolls out instead of the configured backend (`Trainer`), also in the final
+            evaluation, from the nominal start only.
 
     Returns:
         summary.json's content, or None when Ctrl-C stopped the run (a checkpoint was saved).
@@ -511,7 +520,7 @@ def train(config: TrainConfig, run_dir: Path, *, log: Callable[[str], None] = pr
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     tick = time.perf_counter()
-    trainer = Trainer(config, run_dir, log=log)
+    trainer = Trainer(config, run_dir, log=log, engine=engine)
     if isinstance(trainer.engine, RolloutFn):  # (a robot's session logs its own start)
         log(f"{trainer.engine.num_rollouts} rollouts an iteration on the {resolve_backend(config.backend)} engine, "
             f"set up in {time.perf_counter() - tick:.1f} s")
