@@ -221,8 +221,8 @@ def rollouts_from_starts(task: Task, params: policy.IMogicParams, *, backend: st
     elif engine is None:
         engine = make_rollout(task, backend=backend, num_rollouts=num_starts, layer=layer)
     batch = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], len(starts), axis=0), params)
-    rollouts = jax.device_get(engine(batch, starts))
-    return jax.tree.map(lambda leaf: leaf[:num_starts], rollouts)
+    # Only the starts' rows leave the device (training's batch at 1024 searches: some 100 MB of paths).
+    return jax.device_get(jax.tree.map(lambda leaf: leaf[:num_starts], engine(batch, starts)))
 
 
 def evaluate_deployed(rollouts: Rollouts, kind: str, certificate: dict[str, Any] | None = None) -> dict[str, Any]:
