@@ -89,3 +89,24 @@ def test_warp_without_warp_lang_is_a_clear_error(block, monkeypatch):
     monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
     with pytest.raises(RuntimeError, match=r"backend=warp is not available: .*pip install imogic_jax\[warp\]"):
         make_rollout(block, backend="warp", num_rollouts=3)
+
+
+def test_the_readings_forward_without_contacts_gives_the_rollouts_of_the_full_forward(block, contact_inputs,
+                                                                                        monkeypatch):
+    """The forward after the substeps skips collision and the solve; the next step computes both
+    again from the state, so the rollouts are those of the full forward, to the bit."""
+    from imogic_jax.rollout import warp_engine
+
+    params, initial_qpos = jax.tree.map(lambda leaf: leaf[:4], contact_inputs)
+    params = jax.tree.map(lambda leaf: np.asarray(leaf, np.float32), params)
+    qpos = np.asarray(initial_qpos, np.float32)
+    options = {"num_rollouts": 4, "horizon": 30, "decimation": 1, "layer": Layer()}
+    smooth, usage = jax.block_until_ready(warp_engine.WarpRollout(block, **options).compiled(params, qpos))
+    assert np.max(usage.rows) > 0  # a block met the table within the horizon: the solve had work
+    monkeypatch.setattr(warp_engine, "_NO_CONTACTS_OR_CONSTRAINTS", 0)
+    full, _ = jax.block_until_ready(warp_engine.WarpRollout(block, **options).compiled(params, qpos))
+    for name, a, b in zip(full._fields, smooth, full, strict=True):
+        if name != "reward_terms":
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    for term in full.reward_terms:
+        np.testing.assert_array_equal(smooth.reward_terms[term], full.reward_terms[term], err_msg=term)
