@@ -34,7 +34,7 @@ from benchmarks.training_runs import machine, write_outputs
 from imogic_jax.cli.train import compose_config
 from imogic_jax.rollout import Rollouts, make_rollout
 from imogic_jax.runtime import configure_runtime
-from imogic_jax.tasks import TASK_NAMES
+from imogic_jax.tasks import TASK_NAMES, make_task
 from imogic_jax.training.trainer import train
 
 
@@ -42,8 +42,6 @@ class RepeatedBatch:
     """A stand-in engine: the rollouts of the first call's first N_s members, repeated for every row."""
 
     def __init__(self, task_name: str, config: Any):
-        from imogic_jax.tasks import make_task
-
         self._task = make_task(task_name)
         self._size = config.num_samples
         self._engine = make_rollout(self._task, backend="native", num_rollouts=self._size)

@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 from imogic_jax import policy
+from imogic_jax.arrays import repeated
 from imogic_jax.rollout import Layer, RolloutFn, Rollouts, make_rollout
 from imogic_jax.rollout.step import DEFAULT_LAYER
 from imogic_jax.tasks import Task
@@ -220,7 +221,7 @@ def rollouts_from_starts(task: Task, params: policy.IMogicParams, *, backend: st
         starts = np.concatenate([starts, np.repeat(starts[:1], engine.num_rollouts - num_starts, axis=0)])
     elif engine is None:
         engine = make_rollout(task, backend=backend, num_rollouts=num_starts, layer=layer)
-    batch = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], len(starts), axis=0), params)
+    batch = repeated(params, len(starts))
     # Only the starts' rows leave the device (training's batch at 1024 searches: some 100 MB of paths).
     return jax.device_get(jax.tree.map(lambda leaf: leaf[:num_starts], engine(batch, starts)))
 

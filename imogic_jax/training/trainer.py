@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from imogic_jax import hold, policy, search
+from imogic_jax.arrays import repeated
 from imogic_jax.deployment import CheckpointError, certify, params_to_json, task_hold_record
 from imogic_jax.initialization import hold_spec, initial_search_state
 from imogic_jax.program_cache import cached_program
@@ -133,15 +134,6 @@ _fold_iteration = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
 def _on_device(tree: Any) -> Any:
     """`tree`'s leaves committed to this process's first device."""
     return jax.device_put(tree, jax.local_devices()[0])
-
-
-def _repeat(tree: Any, count: int) -> Any:
-    """`tree` with every leaf repeated along a new leading axis of `count`, as host arrays.
-
-    In NumPy, then moved in one transfer per leaf: stacking `count` device arrays took 3 s at
-    1024 seeds on a 2-core CPU.
-    """
-    return jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], count, axis=0), tree)
 
 
 def _split_seeds(tree: Any, num_seeds: int) -> Any:
@@ -287,7 +279,7 @@ class Trainer:
         Committed to it as `tell`'s results are, so that the first `ask` runs the program later
         ones run (a saved program loads once per input signature: `program_cache`).
         """
-        return _on_device(_repeat(initial_state(self.config, self.task, self.hold_spec), self.num_local))
+        return _on_device(repeated(initial_state(self.config, self.task, self.hold_spec), self.num_local))
 
     def meta(self, state: search.SearchState, population: policy.IMogicParams | None = None,
              returns: np.ndarray | None = None) -> dict[str, Any]:
@@ -559,16 +551,16 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
     history = _records_by_iteration(metrics_path) if primary else []
     saved = done
     local_state, state = state, distributed.gather(state)  # this process's searches; every search
-    # (The writer leaves the block first: its last writes are done before the file closes.)
+    # (The writer leaves the block first: its last writes are done before the file closes. It
+    # starts its thread at its first write: on a process that writes nothing, never.)
     with (_Interrupt() as interrupt, (metrics_path.open("a") if primary else contextlib.nullcontext()) as metrics_file,
-          (BackgroundWriter() if primary else contextlib.nullcontext()) as writer):
+          BackgroundWriter() as writer):
         for iteration in range(done, config.iterations):
             tick = time.perf_counter()
             try:
                 local_state, population, rollouts, metrics = trainer.step(local_state, iteration)
             except Exception:
                 if primary and iteration > saved:  # keep the iterations done since the last checkpoint
-                    assert writer is not None
                     writer.wait()
                     trainer.checkpointer.save(iteration, state, trainer.meta(state))
                 raise
@@ -578,7 +570,7 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
             history.append(records)
             stopping = learned(config, history)
             if primary:
-                assert metrics_file is not None and writer is not None
+                assert metrics_file is not None
                 writer.submit(_write_records, metrics_file, records)
                 if iteration == 0:
                     artifacts.save_first_iteration(run_dir, population, rollouts)
@@ -587,7 +579,6 @@ def _train(trainer: Trainer, config: TrainConfig, run_dir: Path, log: Callable[[
                                   min(trainer.task.dim, 3))
             if primary and (interrupt.requested or stopping or iteration + 1 == config.iterations
                             or (iteration + 1) % config.checkpoint_every == 0):
-                assert writer is not None
                 writer.wait()  # metrics before the checkpoint: a kill in between leaves records resume drops
                 trainer.checkpointer.save(iteration + 1, state, trainer.meta(
                     state, population, np.asarray(rollouts.total_return).reshape(trainer.num_seeds, -1)))
