@@ -122,12 +122,12 @@ class MjxRollout:
                 # constraint solver at its iteration limit for the whole batch.
                 data = jax.tree.map(lambda x, y: jnp.where(alive, x, y), data, start)
                 data = data.replace(ctrl=jnp.where(alive, ctrl, 0.0))
-                # No physics after the final state. `is_final` is not batched, so this stays a
-                # branch under vmap; one scan over all T + 1 states traces and compiles the
-                # readings, policy and task once (a separate final evaluation cost the peg
-                # ~30% more compile time).
-                data = lax.cond(is_final, lambda d: d, physics, data)
-                return (data, wrench, tank, alive), record
+                # The final state's physics runs too and its state is dropped (1 control step of
+                # T + 1): a branch on `is_final` would be a conditional, whose predicate a GPU
+                # reads back to the host at every control step. One scan over all T + 1 states
+                # traces and compiles the readings, policy and task once (a separate final
+                # evaluation cost the peg ~30% more compile time).
+                return (physics(data), wrench, tank, alive), record
 
             carry = (start, jnp.zeros(task.dim, initial_qpos.dtype), initial_tank(task, read(start)), jnp.asarray(True))
             steps = jnp.arange(horizon + 1)

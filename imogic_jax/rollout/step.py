@@ -206,12 +206,16 @@ def batched_control_step(
     tank: passivity.Tank,
     is_first: Array,
     is_final: Array,
+    *,
+    skip_unneeded_fallback: bool = True,
 ) -> tuple[Array, Array, passivity.Tank, StepRecord]:
     """`control_step` over a batch: a leading axis on every argument but the two flags.
 
-    It runs the gate's fallback only when some simulation's wrench does not fit its tank: the
-    same results as `jax.vmap(control_step)`, without the fallback's cost at the steps that need
-    none (most of them).
+    With `skip_unneeded_fallback` it runs the gate's fallback only when some simulation's wrench
+    does not fit its tank, without its cost at the steps that need none (most of them), for a
+    CPU. Without, the fallback runs at every step and no branch is taken, for a GPU, which would
+    read a branch's predicate back to the host at every control step and idle meanwhile. Both
+    give the results of `jax.vmap(control_step)`.
     """
 
     def per_simulation(function, *batched):
@@ -219,9 +223,11 @@ def batched_control_step(
 
     begun = per_simulation(lambda p, r, t: _begin(task, layer, p, r, t, is_first), params, readings, tank)
     gate = jax.vmap(_ungated)(begun)
-    if layer.gate:
+    if layer.gate and skip_unneeded_fallback:
         gate = jax.lax.cond(
             jnp.all(begun.fits), lambda: gate,
             lambda: per_simulation(lambda p, b: _gate(task, p, b), params, begun))
+    elif layer.gate:
+        gate = per_simulation(lambda p, b: _gate(task, p, b), params, begun)
     return per_simulation(lambda r, b, g, w: _finish(task, r, b, g, w, is_final), readings, begun, gate,
                           previous_wrench)

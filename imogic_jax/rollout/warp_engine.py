@@ -112,7 +112,8 @@ class WarpRollout:
                 is_first, is_final = step_flags
                 readings = read(_fields(data), jnp)
                 ctrl, wrench, tank, record = batched_control_step(
-                    task, layer, params, readings, previous_wrench, tank, is_first, is_final)
+                    task, layer, params, readings, previous_wrench, tank, is_first, is_final,
+                    skip_unneeded_fallback=False)  # (no branch on a GPU: see the final physics below)
                 alive = alive & record.healthy
                 record = record._replace(healthy=alive)
                 # As in the MJX engine, a diverged world restarts from its finite start state
@@ -120,7 +121,11 @@ class WarpRollout:
                 # iteration limit for the whole batch.
                 data = jax.vmap(lambda d, s, a: d.where(~a, s))(data, start, alive)
                 data = data.replace(ctrl=jnp.where(alive[:, None], ctrl, 0.0).astype(data.ctrl.dtype))
-                data, most = lax.cond(is_final, lambda d, m: (d, m), physics, data, most)
+                # The final state's physics runs too, and its state and counts are dropped: a
+                # branch on `is_final` would be a conditional, whose predicate a GPU reads back
+                # to the host at every control step, idling the device while the host catches up.
+                data, stepped = physics(data, most)
+                most = jax.tree.map(lambda kept, new: jnp.where(is_final, kept, new), most, stepped)
                 return (data, wrench, tank, alive, most), record
 
             readings = read(_fields(start), jnp)

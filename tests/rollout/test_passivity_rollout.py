@@ -79,3 +79,34 @@ def test_in_the_slot_the_tank_bounds_the_controller_s_energy_and_nothing_diverge
     bound = (capacity - np.minimum(result.tank_min, 0.0)) * initial
     assert np.all(result.energy_output <= bound + 1e-5 * initial)
     print(f"tank minimum / V_0: {np.min(result.tank_min):.2e}; gate fraction: max {np.max(result.gate_fraction):.3f}")
+
+
+def test_the_gate_s_fallback_gives_the_same_step_behind_a_branch_or_without(unstable):
+    # The native engine skips the fallback behind a branch when every wrench fits; the Warp engine
+    # runs it at every step (a GPU would read the branch's predicate back to the host).
+    from mujoco import mjx
+
+    from imogic_jax.rollout.mjx_engine import readings_from_mjx
+    from imogic_jax.rollout.step import batched_control_step, initial_tank
+
+    task = make_task("block_task1")
+    model = mjx.put_model(task.model)
+    rng = np.random.default_rng(0)
+    count = 8
+    qpos = task.initial_qpos() + rng.uniform(-0.05, 0.05, (count, 2))
+    qvel = rng.uniform(-2.0, 2.0, (count, 2))
+    data = jax.vmap(lambda q, v: mjx.make_data(model).replace(qpos=q, qvel=v))(qpos, qvel)
+    readings = jax.vmap(readings_from_mjx, in_axes=(None, 0, None, None))(model, data, task.site_id, task.body_id)
+    params = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], count, axis=0), unstable)
+    layer = Layer(tank_capacity=1e-3)
+    wrench = np.zeros((count, task.dim), np.float32)
+    tank = jax.vmap(lambda r: initial_tank(task, r))(readings)
+    outputs = {}
+    for skip in (True, False):
+        step = jax.jit(lambda *args, skip=skip: batched_control_step(task, layer, *args, skip_unneeded_fallback=skip))
+        _, first_wrench, first_tank, _ = step(params, readings, wrench, tank, True, False)
+        outputs[skip] = jax.device_get(step(params, readings, first_wrench, first_tank, False, False))
+    acted = outputs[True][3].gate_acted
+    assert 0 < acted.sum() < count  # some wrenches fit the tank and some do not: the branch's case
+    for behind_branch, without in zip(jax.tree.leaves(outputs[True]), jax.tree.leaves(outputs[False]), strict=True):
+        np.testing.assert_array_equal(behind_branch, without)
