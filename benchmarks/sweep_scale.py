@@ -18,7 +18,9 @@ iteration):
   (`Trainer.iteration_records`: the per-seed metrics lines), each with `block_until_ready`;
   with `--trace DIR`, the last of those iterations under `jax.profiler.trace` (a Perfetto trace
   in DIR/N/, each phase annotated), which `python -m benchmarks.trace_summary DIR/N` splits into
-  the device's (or, on a CPU, XLA's) operations by phase.
+  the device's (or, on a CPU, XLA's) operations by phase. On the Warp engine on a GPU (jax 0.11.2,
+  warp-lang 1.20.1, an H100, 2026-12-21) the traced rollout stopped with CUDA_ERROR_LAUNCH_FAILED
+  while the same rollouts ran untraced; `benchmarks.warp_physics` splits that engine's time instead.
 
 Writes `sweep.json` (with the device and versions) and `sweep.md` to `--out`.
 """

@@ -120,3 +120,22 @@ def test_the_loop_overhead_refuses_a_single_iteration(capsys):
     with pytest.raises(SystemExit):
         loop_overhead.main(["--iterations", "1"])
     assert "--iterations >= 2" in capsys.readouterr().err
+
+
+def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(tmp_path):
+    # On this CPU MuJoCo Warp runs its CPU kernels uncaptured, and the event tracer (CUDA) is skipped.
+    arguments = ["--rollout-batch", "2", "--horizon", "1", "--worlds", "2", "--steps", "1", "--repeats", "1",
+                 "--solver", "task", "--out", str(tmp_path)]
+    result = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", *arguments], cwd=REPO,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    document = json.loads((tmp_path / "warp_physics.json").read_text())
+    rollout = document["rollout"]
+    assert rollout["batch"] == 2 and rollout["engine_s"] > 0 and rollout["physics_only_s"] > 0
+    assert [(row["worlds"], row["solver"]) for row in document["steps"]] == [(2, "task")]
+    assert document["steps"][0]["physics_steps_per_second"] > 0 and document["steps"][0]["readings_forward_ms"] > 0
+    assert "CUDA" in document["breakdown"]["skipped"]
+    assert "| 2 | task |" in (tmp_path / "warp_physics.md").read_text()
+    bad = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", "--worlds", "0"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "must be an integer >= 1, got 0" in bad.stderr, bad.stderr
