@@ -115,7 +115,8 @@ def main(cfg: DictConfig) -> None:
               f"of {stability['sampled_parameter_sets']} sampled parameter sets {stability['violations']} violate "
               f"eq. (6) and {'(not checked)' if certificate is None else certificate} fail the hold certificate; "
               f"{stability['energy_rises']} rollouts gained energy, {stability['diverged']} diverged; "
-              f"figures in {run_dir / 'figures'}", flush=True)
+              + (f"figures in {run_dir / 'figures'}" if config.figures else f"outputs in {run_dir} (figures=false)"),
+              flush=True)
     freeze_before_exit()
 
 
