@@ -19,34 +19,18 @@ Writes `sampler_parts.json` (with the device and versions) and `sampler_parts.md
 
 import argparse
 import dataclasses
-import statistics
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
 
-from benchmarks.training_runs import machine, write_outputs
+from benchmarks.training_runs import machine, timed, write_outputs
 from imogic_jax import hold, policy, search, small_cholesky
 from imogic_jax.cli.train import compose_config
 from imogic_jax.runtime import configure_runtime
 from imogic_jax.tasks import TASK_NAMES
 from imogic_jax.training.trainer import Trainer
-
-
-def timed(function: Callable[[], Any], repeats: int) -> dict[str, float]:
-    """Seconds of the first call (compiling) and the median of `repeats` more."""
-    started = time.perf_counter()
-    jax.block_until_ready(function())
-    first = time.perf_counter() - started
-    times = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        jax.block_until_ready(function())
-        times.append(time.perf_counter() - started)
-    return {"first_s": first, "median_s": statistics.median(times)}
 
 
 def parts(task: str, num_seeds: int, repeats: int) -> dict[str, Any]:

@@ -1,11 +1,16 @@
-"""What the benchmarks share: the machine they ran on, and a training run in its own process."""
+"""What the benchmarks share: the machine they ran on, a timed call, and a training run in its own process."""
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+import jax
 
 from imogic_jax.training.records import device_description, versions
 
@@ -15,6 +20,19 @@ def machine() -> dict:
     device = f"{device_description()}, {os.cpu_count()} CPU cores"
     print(f"device: {device}; versions: {versions()}", flush=True)
     return {"device": device, "versions": versions(), "date": time.strftime("%Y-%m-%d")}
+
+
+def timed(function: Callable[[], Any], repeats: int) -> dict[str, float]:
+    """Seconds of the first call (compiling) and the median of `repeats` more, each to completion."""
+    started = time.perf_counter()
+    jax.block_until_ready(function())
+    first = time.perf_counter() - started
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        jax.block_until_ready(function())
+        times.append(time.perf_counter() - started)
+    return {"first_s": first, "median_s": statistics.median(times)}
 
 
 def train_in_subprocess(overrides: list[str], run_dir: Path) -> tuple[float, list[dict]]:

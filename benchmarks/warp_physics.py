@@ -25,7 +25,6 @@ Writes `warp_physics.json` (with the device and versions) and `warp_physics.md` 
 """
 
 import argparse
-import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -37,7 +36,7 @@ import numpy as np
 from jax import lax
 
 from benchmarks.throughput import LEARNED, policy_set, positive_integer
-from benchmarks.training_runs import machine, write_outputs
+from benchmarks.training_runs import machine, timed, write_outputs
 from imogic_jax.rollout import make_rollout
 from imogic_jax.rollout.mjx_engine import mjx, solver_model
 from imogic_jax.rollout.warp_engine import _NO_CONTACTS_OR_CONSTRAINTS, warp_available
@@ -49,19 +48,6 @@ from imogic_jax.tasks.base import Task
 SOLVER_CHANGES = {"task": {}, "newton2_ls4": {"iterations": 2, "ls_iterations": 4},
                   "newton1_ls2": {"iterations": 1, "ls_iterations": 2},
                   "elliptic": {"cone": "elliptic"}, "pyramidal": {"cone": "pyramidal"}}
-
-
-def _median_s(call: Callable[[], Any], repeats: int) -> tuple[float, float]:
-    """The first call's seconds (compilation) and the median of `repeats` more, each to completion."""
-    started = time.perf_counter()
-    jax.block_until_ready(call())
-    first = time.perf_counter() - started
-    times = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        jax.block_until_ready(call())
-        times.append(time.perf_counter() - started)
-    return first, statistics.median(times)
 
 
 def physics_only(task: Task, batch: int, horizon: int) -> Callable[[jax.Array], jax.Array]:
@@ -96,15 +82,16 @@ def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int) 
     params = jax.tree.map(jnp.asarray, policy_set(task, batch, LEARNED.get(task.name)))
     starts = np.tile(task.initial_qpos(), (batch, 1))
     engine = make_rollout(task, backend="warp", num_rollouts=batch, horizon=horizon)
-    engine_first, engine_s = _median_s(lambda: engine(params, starts), repeats)
+    engine_times = timed(lambda: engine(params, starts), repeats)
     physics = physics_only(task, batch, horizon)
-    physics_first, physics_s = _median_s(lambda: physics(jnp.asarray(starts, jnp.float32)), repeats)
+    physics_times = timed(lambda: physics(jnp.asarray(starts, jnp.float32)), repeats)
+    engine_s, physics_s = engine_times["median_s"], physics_times["median_s"]
     qpos = np.asarray(engine(params, starts).qpos)  # (batch, T + 1, nq)
     middle = horizon // 2
     qvel = (qpos[:, min(middle + 1, horizon)] - qpos[:, max(middle - 1, 0)]) / (2 * task.timing.control_dt)
     physics_steps = batch * horizon * task.timing.num_substeps
-    row = {"batch": batch, "horizon": horizon, "engine_s": engine_s, "engine_first_call_s": engine_first,
-           "physics_only_s": physics_s, "physics_only_first_call_s": physics_first,
+    row = {"batch": batch, "horizon": horizon, "engine_s": engine_s, "engine_first_call_s": engine_times["first_s"],
+           "physics_only_s": physics_s, "physics_only_first_call_s": physics_times["first_s"],
            "control_step_share": (engine_s - physics_s) / engine_s,
            "engine_physics_steps_per_second": physics_steps / engine_s}
     return row, qpos[:, middle], qvel
