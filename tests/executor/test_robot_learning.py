@@ -23,8 +23,13 @@ pytestmark = pytest.mark.realtime
 
 REPO = Path(__file__).resolve().parents[2]
 NUM_SAMPLES = 3
+# A wider workspace margin than the default 0.05 m: iteration 2's first rollout comes within a
+# millimetre of the default box (a fresh clone's CI run stopped it at s[0] = -0.6502 against
+# -0.65), and the 100 Hz loop's timing decides whether it crosses. These tests are about the
+# journal and resuming; the workspace stop has its own (test_session.py).
 TRAIN = [sys.executable, "-m", "experiments.train", "backend=robot", "robot=sim", "task=block_task1",
-         f"num_samples={NUM_SAMPLES}", "num_elites=1", "iterations=2", "video=false", "figures=false"]
+         f"num_samples={NUM_SAMPLES}", "num_elites=1", "iterations=2", "video=false", "figures=false",
+         "limits.workspace_margin=0.1"]
 
 
 def journaled(run_dir: Path) -> dict[Path, float]:
