@@ -41,6 +41,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from imogic_jax import small_lu
 from imogic_jax.arrays import Array
 from imogic_jax.policy import IMogicParams, impedance, namespace, potential_difference, potential_gradient
 
@@ -168,14 +169,14 @@ def gate(params: IMogicParams, s, model: HoldModel, policy_wrench, level, period
     task_drift = model.jacobian @ model.drift
     # u = -(I + Dbar J P / T)^-1 (gbar(s, s + ds(u)) + Dbar J p / T), iterated from u_p; the
     # matrix does not change between iterations.
-    inverse = xp.linalg.inv(xp.eye(s.shape[-1], dtype=s.dtype) + damping @ task_response / period)
+    inverse = small_lu.inverse(xp.eye(s.shape[-1], dtype=s.dtype) + damping @ task_response / period)
     damping_drift = damping @ task_drift / period
     gradient_wrench = policy_wrench
     for _ in range(DISCRETE_GRADIENT_ITERATIONS):
         step = task_drift + task_response @ gradient_wrench
         gradient_wrench = -inverse @ (_discrete_gradient(params, s, step) + damping_drift)
     gradient_energy = predicted_energy(params, s, model, gradient_wrench)
-    brake = -xp.linalg.solve(task_response, task_drift)
+    brake = -small_lu.solve(task_response, task_drift)
     brake_energy = predicted_energy(params, s, model, brake)
     use_gradient = (gradient_energy <= level) | (gradient_energy <= brake_energy)
     safe = xp.where(use_gradient, gradient_wrench, brake)

@@ -1,4 +1,4 @@
-"""Cholesky factors of small SPD matrices and the whitening they give, fused on any device.
+"""Cholesky factors of small SPD matrices, the solves and the whitening they give, fused on any device.
 
 The hold certificate (`imogic_jax.hold`) whitens (D, D) matrices, D <= 6, by a Cholesky factor,
 W = L^-1 X L^-T with M = L L^T: once per candidate, per rejection round, per search, so that
@@ -19,10 +19,21 @@ forms elsewhere. The tests check the written-out forms on the CPU against float6
 certificate. Measured on an H200 (`python -m benchmarks.sampler_parts --num-seeds 1024`,
 BENCHMARKS.md): the certificate of 245,760 block Task 2 candidates 8.0 ms against 9.0 ms with
 cuSOLVER's and cuBLAS's batched calls, the whole sampler of 1024 searches 22.6 against 24.4 ms.
+
+The rollouts' control step solves with the arm's mass matrix (nv = 7) and its task-space mobility
+(D = 6) at every control step of every simulation (`tasks.operational_space`): `solver` gives
+M^-1 B by the factor and a forward and a back substitution,
+
+    (L^-T Y)_i = (y_i - sum_{k>i} L_ki (L^-T Y)_k) / L_ii                                  (rows, last first)
+
+the same rule choosing SciPy's `cho_factor` and `cho_solve` on the CPU.
 """
+
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 
 from imogic_jax.arrays import Array
 from imogic_jax.symmetric_eigenvalues import symmetric_part
@@ -81,11 +92,41 @@ def whiten(factor: Array, matrices: Array, *, method: str | None = None) -> jax.
     return _forward_substitution(factor, jnp.swapaxes(left, -1, -2))
 
 
+def solver(matrix: Array, *, method: str | None = None) -> Callable[[Array], jax.Array]:
+    """The map `B -> M^-1 B` for an SPD `matrix` M `(..., D, D)`, factored once.
+
+    `B` is `(..., D)` or `(..., D, N)`. The method as for `cholesky`; "lapack" is SciPy's
+    `cho_factor` and `cho_solve`. NaN where M is not positive definite (the written-out forms).
+    """
+    matrix = jnp.asarray(matrix)
+    if _method(method) == "lapack":
+        lapack_factor = jsl.cho_factor(matrix)
+        return lambda right: jsl.cho_solve(lapack_factor, right)
+    factor = cholesky(matrix, method="unrolled")
+
+    def solve(right: Array) -> jax.Array:
+        right = jnp.asarray(right)
+        columns = right[..., None] if right.ndim == matrix.ndim - 1 else right
+        solution = _back_substitution(factor, _forward_substitution(factor, columns))
+        return solution[..., 0] if right.ndim == matrix.ndim - 1 else solution
+
+    return solve
+
+
 def _forward_substitution(factor: jax.Array, right: jax.Array) -> jax.Array:
-    """`L^-1 B` row by row, for lower triangular `L (..., D, D)` and `B (..., D, D)`."""
-    factor, right = jnp.broadcast_arrays(factor, right)
+    """`L^-1 B` row by row, for lower triangular `L (..., D, D)` and `B (..., D, N)`."""
     rows: list[jax.Array] = []
     for i in range(factor.shape[-1]):
         rest = sum((factor[..., i, k, None] * rows[k] for k in range(i)), jnp.zeros(()))
         rows.append((right[..., i, :] - rest) / factor[..., i, i, None])
-    return jnp.stack(rows, axis=-2)
+    return jnp.stack(jnp.broadcast_arrays(*rows), axis=-2)
+
+
+def _back_substitution(factor: jax.Array, right: jax.Array) -> jax.Array:
+    """`L^-T B` row by row from the last, for lower triangular `L (..., D, D)` and `B (..., D, N)`."""
+    dim = factor.shape[-1]
+    rows: dict[int, jax.Array] = {}
+    for i in reversed(range(dim)):
+        rest = sum((factor[..., k, i, None] * rows[k] for k in range(i + 1, dim)), jnp.zeros(()))
+        rows[i] = (right[..., i, :] - rest) / factor[..., i, i, None]
+    return jnp.stack(jnp.broadcast_arrays(*(rows[i] for i in range(dim))), axis=-2)

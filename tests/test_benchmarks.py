@@ -139,3 +139,21 @@ def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(t
     bad = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", "--worlds", "0"], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "must be an integer >= 1, got 0" in bad.stderr, bad.stderr
+
+
+def test_the_control_step_is_timed_alone_and_its_trace_lists_its_operations(tmp_path, capsys):
+    from benchmarks import control_step
+
+    control_step.main(["--batch", "2", "--horizon", "2", "--repeats", "1", "--trace", str(tmp_path / "trace"),
+                       "--top", "3", "--out", str(tmp_path)])
+    document = json.loads((tmp_path / "control_step.json").read_text())
+    (row,) = document["rows"]
+    assert row["batch"] == 2 and row["horizon"] == 2 and row["ms_per_control_step"] > 0
+    assert not document["skip_unneeded_fallback"] and "device" in document["machine"]
+    operations = document["operations"][control_step.TRACE_PHASE]["operations"]
+    assert sum(us for _count, us in operations.values()) > 0
+    table = (tmp_path / "control_step.md").read_text()
+    assert "| 2 | 3 |" in table and f"### {control_step.TRACE_PHASE}:" in table
+    with pytest.raises(SystemExit):
+        control_step.main(["--batch", "0"])
+    assert "must be an integer >= 1, got 0" in capsys.readouterr().err

@@ -24,7 +24,7 @@ MODULES = sorted(
 # Layers from the bottom; a module may import only from its own layer or those below.
 LAYERS = (
     ("imogic_jax.arrays", "imogic_jax.validation", "imogic_jax.runtime", "imogic_jax.symmetric_eigenvalues",
-     "imogic_jax.small_cholesky", "imogic_jax.program_cache"),
+     "imogic_jax.small_cholesky", "imogic_jax.small_lu", "imogic_jax.program_cache"),
     ("imogic_jax.policy", "imogic_jax.distributions", "imogic_jax.impedance_design", "imogic_jax.hold",
      "imogic_jax.passivity", "imogic_jax.search", "imogic_jax.deployment",
      "imogic_jax.baselines.vices_action", "imogic_jax.baselines.vices_config"),

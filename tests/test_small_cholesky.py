@@ -69,3 +69,37 @@ def test_lapack_on_the_cpu_with_its_bits_and_a_bad_name_refused():
                                   np.asarray(jnp.linalg.solve(factor, jnp.swapaxes(left, -1, -2))))
     with pytest.raises(ValueError, match=r"one of \('lapack', 'unrolled'\) or None, got 'qr'"):
         small_cholesky.cholesky(metrics, method="qr")
+
+
+@pytest.mark.parametrize("dim", [2, 6, 7])
+def test_the_written_out_solver_errs_no_more_than_float32_lapack(dim):
+    """M^-1 B for mass-matrix-like SPD M of condition up to 1e4, vector and matrix B, against
+    float64: the error relative to the solution's norm within twice SciPy's cho_solve in float32."""
+    rng = np.random.default_rng(10 + dim)
+    matrices = jnp.asarray(random_spd(rng, dim, 1e4, 2000), jnp.float32)
+    for right in (jnp.asarray(rng.normal(size=(2000, dim)), jnp.float32),
+                  jnp.asarray(rng.normal(size=(2000, dim, 4)), jnp.float32)):
+        vector = right.ndim == 2
+        exact = np.linalg.solve(np.asarray(matrices, np.float64),
+                                np.asarray(right, np.float64)[..., None] if vector else np.asarray(right, np.float64))
+        exact = exact[..., 0] if vector else exact
+        scale = np.linalg.norm(exact.reshape(2000, -1), axis=-1).reshape(2000, *([1] * (exact.ndim - 1)))
+        errors = {}
+        for method in small_cholesky.METHODS:
+            solve = jax.jit(lambda m, b, method=method: small_cholesky.solver(m, method=method)(b))
+            solution = solve(matrices, right)
+            assert solution.shape == right.shape
+            errors[method] = float(np.max(np.abs(np.asarray(solution, np.float64) - exact) / scale))
+        print(f"D = {dim}, B {right.shape[1:]}: relative errors {errors}")
+        assert errors["unrolled"] <= 2 * errors["lapack"] + 1e-6 and errors["unrolled"] < 1e-2
+
+
+def test_the_solver_is_scipy_s_on_the_cpu_and_nan_where_not_positive_definite():
+    rng = np.random.default_rng(11)
+    matrices = jnp.asarray(random_spd(rng, 3, 1e2, 10), jnp.float32)
+    right = jnp.asarray(rng.normal(size=(10, 3, 2)), jnp.float32)
+    expected = jax.vmap(lambda m, b: jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(m), b))(matrices, right)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(lambda m, b: small_cholesky.solver(m)(b))(matrices, right)),
+                                  np.asarray(expected))
+    indefinite = jnp.asarray([[1.0, 2.0], [2.0, 1.0]])
+    assert np.all(np.isnan(np.asarray(small_cholesky.solver(indefinite, method="unrolled")(jnp.ones(2)))))

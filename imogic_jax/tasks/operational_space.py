@@ -40,17 +40,18 @@ at the task's nominal orientation, so that phi stays near 0 and well inside +-pi
 singular at phi_2 = +-pi/2); the task keeps start orientations inside that range.
 
 Every function acts on one simulation's `Readings`; engines `vmap` them. Each computes with the
-namespace of its inputs (`policy.namespace`): `jax.numpy` under jit, NumPy (float64, with SciPy's
-Cholesky solves) in the executor's real-time loop.
+namespace of its inputs (`policy.namespace`): `jax.numpy` under jit (the Cholesky solves of
+`small_cholesky.solver`: SciPy's on the CPU, written out on accelerators), NumPy (float64) in the
+executor's real-time loop.
 """
 
 from collections.abc import Callable
 from types import ModuleType
 from typing import NamedTuple
 
-import jax.scipy.linalg as jsl
 import numpy as np
 
+from imogic_jax import small_cholesky
 from imogic_jax.arrays import Array
 from imogic_jax.policy import namespace
 from imogic_jax.tasks.base import Readings
@@ -76,8 +77,7 @@ def cholesky_solver(matrix: Array) -> Callable[[Array], Array]:
     """The map rhs -> matrix^-1 rhs for a symmetric positive definite `matrix`, factored once (JAX or NumPy)."""
     if namespace(matrix) is np:  # float64 LU: for these small matrices faster than SciPy's wrappers
         return lambda rhs: np.linalg.solve(matrix, rhs)
-    jax_factor = jsl.cho_factor(matrix)
-    return lambda rhs: jsl.cho_solve(jax_factor, rhs)
+    return small_cholesky.solver(matrix)
 
 
 def rotation_from_euler_xyz(angles: Array) -> Array:
