@@ -65,16 +65,17 @@ def physics_only(task: Task, batch: int, horizon: int) -> Callable[[jax.Array], 
     step = jax.vmap(mjx.step, in_axes=(None, 0))
     forward = jax.vmap(mjx.forward, in_axes=(None, 0))
 
-    def control(data, _):
+    def control(model, smooth, data):
         data = lax.fori_loop(0, task.timing.num_substeps, lambda _, d: step(model, d), data)
-        return forward(smooth, data), None
+        return forward(smooth, data)
 
     @jax.jit
-    def run(initial_qpos: jax.Array) -> jax.Array:
+    def run(initial_qpos: jax.Array, model, smooth, template) -> jax.Array:
+        # (the models and the template as arguments, as the engine passes them: `WarpRollout`)
         data = forward(smooth, jax.vmap(lambda q: template.replace(qpos=q))(initial_qpos))
-        return lax.scan(control, data, None, length=horizon)[0].qpos
+        return lax.scan(lambda d, _: (control(model, smooth, d), None), data, None, length=horizon)[0].qpos
 
-    return run
+    return lambda initial_qpos: run(initial_qpos, model, smooth, template)
 
 
 def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int) -> tuple[dict, np.ndarray, np.ndarray]:
