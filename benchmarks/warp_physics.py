@@ -9,8 +9,11 @@ For one task (`--task`, block Task 2 by default), on the device MuJoCo Warp runs
   throughput benchmark's policy set: half the initial search distribution, half a training run's
   learned policies), against a jitted scan of the same physics without the control step (the same
   `mjx.step` substeps and readings forward per control step, controls held at zero). The
-  difference is what the control step costs between the physics calls: the readings, the policy,
-  the passivity layer and the records. Medians of `--repeats` after a first call that compiles.
+  difference bounds what the control step costs between the physics calls (the readings, the
+  policy, the passivity layer and the records) from above: at rest from the start state the
+  physics touches little and costs less than under the policies (BENCHMARKS.md, 2026-12-22; the
+  captured step below, at the rollouts' mid-horizon states, is the physics they meet). Medians of
+  `--repeats` after a first call that compiles.
 - **the physics step alone** (no JAX): MuJoCo Warp's `step` captured as a CUDA graph and replayed
   `--steps` times (run uncaptured on a CPU), per number of worlds (`--worlds`) and solver setting
   (`--solver`: changes of the task's `mjx_solver`, at `--rollout-batch` worlds), from states the
