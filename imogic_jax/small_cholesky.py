@@ -106,9 +106,9 @@ def solver(matrix: Array, *, method: str | None = None) -> Callable[[Array], jax
 
     def solve(right: Array) -> jax.Array:
         right = jnp.asarray(right)
-        columns = right[..., None] if right.ndim == matrix.ndim - 1 else right
-        solution = _back_substitution(factor, _forward_substitution(factor, columns))
-        return solution[..., 0] if right.ndim == matrix.ndim - 1 else solution
+        is_vector = right.ndim == matrix.ndim - 1
+        solution = _back_substitution(factor, _forward_substitution(factor, right[..., None] if is_vector else right))
+        return solution[..., 0] if is_vector else solution
 
     return solve
 

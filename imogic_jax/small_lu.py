@@ -5,11 +5,11 @@ control step of every simulation: the fixed-point matrix of the discrete-gradien
 brake's. `jnp.linalg.solve` is LAPACK's `getrf` and `getrs` on the CPU; on a GPU each call is
 cuSOLVER's batched LU, a permutation kernel and cuBLAS's batched triangular solves, several
 launches with their pointer arrays for matrices of 4 to 36 entries. Traced on an H100 at 15360
-simulations of block Task 2 (`python -m benchmarks.control_step --trace`, BENCHMARKS.md), those
-calls and their copies were 26 of the control step's 62 launches. Here they are written out
-instead, Gaussian elimination with partial pivoting (Golub and Van Loan, Matrix Computations,
-4th ed., algorithm 3.4.1): for column j, the row of the largest |a_ij|, i >= j, is swapped
-to row j, and
+simulations of block Task 2 (`python -m benchmarks.control_step --trace`, BENCHMARKS.md), their
+kernels were 15.5 of the 62.5 launches a control step, and with them written out the step makes
+28. Here they are written out instead, Gaussian elimination with partial pivoting (Golub and
+Van Loan, Matrix Computations, 4th ed., algorithm 3.4.1): for column j, the row of the largest
+|a_ij|, i >= j, is swapped to row j, and
 
     a_i <- a_i - (a_ij / a_jj) a_j   (i > j, on the rows of [A | B]),
     x_i = (b'_i - sum_{k>i} u_ik x_k) / u_ii                                       (rows, last first)
@@ -66,13 +66,12 @@ def _eliminate(matrix: jax.Array, right: jax.Array) -> jax.Array:
                                  jnp.broadcast_to(right, (*batch, dim, right.shape[-1]))], axis=-1)
     rows = [augmented[..., i, :] for i in range(dim)]  # each (..., D + N)
     for j in range(dim):
-        candidates = jnp.stack([jnp.abs(rows[i][..., j]) for i in range(j, dim)], axis=-1)
-        pivot = jnp.argmax(candidates, axis=-1) + j  # (...,)
-        chosen = [(pivot == i)[..., None] for i in range(j, dim)]
-        pivot_row = sum((jnp.where(is_pivot, rows[i], 0.0) for i, is_pivot in zip(range(j, dim), chosen,
-                                                                                     strict=True)), jnp.zeros(()))
-        for i, is_pivot in zip(range(j + 1, dim), chosen[1:], strict=True):
-            rows[i] = jnp.where(is_pivot, rows[j], rows[i])  # row j takes the pivot's place
+        below = rows[j:]
+        pivot = jnp.argmax(jnp.stack([jnp.abs(row[..., j]) for row in below], axis=-1), axis=-1)  # (...,)
+        chosen = [(pivot == offset)[..., None] for offset in range(len(below))]
+        pivot_row = sum(jnp.where(is_pivot, row, 0.0) for is_pivot, row in zip(chosen, below, strict=True))
+        for offset in range(1, len(below)):
+            rows[j + offset] = jnp.where(chosen[offset], rows[j], rows[j + offset])  # row j takes the pivot's place
         rows[j] = pivot_row
         for i in range(j + 1, dim):
             rows[i] = rows[i] - (rows[i][..., j] / rows[j][..., j])[..., None] * rows[j]
