@@ -69,7 +69,8 @@ def _eliminate(matrix: jax.Array, right: jax.Array) -> jax.Array:
         below = rows[j:]
         pivot = jnp.argmax(jnp.stack([jnp.abs(row[..., j]) for row in below], axis=-1), axis=-1)  # (...,)
         chosen = [(pivot == offset)[..., None] for offset in range(len(below))]
-        pivot_row = sum(jnp.where(is_pivot, row, 0.0) for is_pivot, row in zip(chosen, below, strict=True))
+        pivot_row = sum((jnp.where(is_pivot, row, 0.0) for is_pivot, row in zip(chosen, below, strict=True)),
+                        jnp.zeros(()))
         for offset in range(1, len(below)):
             rows[j + offset] = jnp.where(chosen[offset], rows[j], rows[j + offset])  # row j takes the pivot's place
         rows[j] = pivot_row
