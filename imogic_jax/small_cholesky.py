@@ -101,14 +101,20 @@ def solver(matrix: Array, *, method: str | None = None) -> Callable[[Array], jax
     matrix = jnp.asarray(matrix)
     if _method(method) == "lapack":
         lapack_factor = jsl.cho_factor(matrix)
-        return lambda right: jsl.cho_solve(lapack_factor, right)
-    factor = cholesky(matrix, method="unrolled")
+
+        def solve_columns(columns: jax.Array) -> jax.Array:
+            return jsl.cho_solve(lapack_factor, columns)
+    else:
+        factor = cholesky(matrix, method="unrolled")
+
+        def solve_columns(columns: jax.Array) -> jax.Array:
+            return _back_substitution(factor, _forward_substitution(factor, columns))
 
     def solve(right: Array) -> jax.Array:
         right = jnp.asarray(right)
-        is_vector = right.ndim == matrix.ndim - 1
-        solution = _back_substitution(factor, _forward_substitution(factor, right[..., None] if is_vector else right))
-        return solution[..., 0] if is_vector else solution
+        if right.ndim == matrix.ndim - 1:  # vectors, as one-column matrices (SciPy's rule for a batch is ambiguous)
+            return solve_columns(right[..., None])[..., 0]
+        return solve_columns(right)
 
     return solve
 
