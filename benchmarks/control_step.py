@@ -6,8 +6,8 @@
 
 An engine alternates physics with `rollout.step.batched_control_step`: the task's observation,
 the policy, the passivity layer (observer, tank and gate), the controls, the reward terms and the
-step's record. On a GPU, the Warp engine's rollout spends about 40% of its time there
-(`benchmarks.warp_physics`), and a `jax.profiler` trace of that engine fails on the GPU
+step's record. On a GPU, a large share of the Warp engine's rollout is spent between its physics
+calls (`benchmarks.warp_physics`), and a `jax.profiler` trace of that engine fails on the GPU
 (BENCHMARKS.md); this benchmark runs the control step without physics, so it can be timed and
 traced on any device. For each `--batch`: `--horizon` control steps (the task's by default) in
 one jitted scan, and the rollouts' summary, as an engine compiles them; the policies are the
@@ -23,8 +23,7 @@ Prints and writes `control_step.json` (with the device and versions) and `contro
 """
 
 import argparse
-import gzip
-import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +35,7 @@ from jax import lax
 
 from benchmarks.throughput import LEARNED, policy_set, positive_integer
 from benchmarks.trace_summary import markdown as trace_markdown
-from benchmarks.trace_summary import newest_trace, phase_operations
+from benchmarks.trace_summary import newest_trace, phase_operations, trace_events
 from benchmarks.training_runs import machine, timed, write_outputs
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.step import DEFAULT_LAYER, batched_control_step, initial_tank
@@ -86,17 +85,18 @@ def control_loop(task: Task, horizon: int, skip_unneeded_fallback: bool):
     return run
 
 
-def measure(task: Task, batch: int, horizon: int, repeats: int, skip_unneeded_fallback: bool) -> dict[str, Any]:
-    """One batch size's row: seconds per control step and of the compiling call."""
+def measure(task: Task, batch: int, horizon: int, repeats: int,
+            skip_unneeded_fallback: bool) -> tuple[dict[str, Any], Callable[[], Rollouts]]:
+    """One batch size's row (seconds per control step and of the compiling call), and its call."""
     params = jax.tree.map(lambda leaf: jnp.asarray(leaf, jnp.float32), policy_set(task, batch, LEARNED.get(task.name)))
     readings = start_readings(task, batch)
     run = control_loop(task, horizon, skip_unneeded_fallback)
     times = timed(lambda: run(params, readings), repeats)
     steps = horizon + 1
-    return {"batch": batch, "horizon": horizon, "first_call_s": times["first_s"], "loop_s": times["median_s"],
-            "ms_per_control_step": 1e3 * times["median_s"] / steps,
-            "ns_per_simulation_step": 1e9 * times["median_s"] / (steps * batch),
-            "run": lambda: run(params, readings)}
+    row = {"batch": batch, "horizon": horizon, "first_call_s": times["first_s"], "loop_s": times["median_s"],
+           "ms_per_control_step": 1e3 * times["median_s"] / steps,
+           "ns_per_simulation_step": 1e9 * times["median_s"] / (steps * batch)}
+    return row, lambda: run(params, readings)
 
 
 def traced_operations(run, directory: Path, top: int) -> tuple[dict, str]:
@@ -106,9 +106,7 @@ def traced_operations(run, directory: Path, top: int) -> tuple[dict, str]:
     with (jax.profiler.trace(str(directory), create_perfetto_trace=True),
           jax.profiler.TraceAnnotation(PHASE_ANNOTATION + TRACE_PHASE)):
         jax.block_until_ready(run())
-    with gzip.open(newest_trace(directory), "rt") as file:
-        document = json.load(file)
-    phases = phase_operations(document["traceEvents"] if isinstance(document, dict) else document)
+    phases = phase_operations(trace_events(newest_trace(directory)))
     return phases, trace_markdown(phases, top)
 
 
@@ -144,8 +142,7 @@ def main(argv: list[str] | None = None) -> None:
                                 "skip_unneeded_fallback": args.skip_unneeded_fallback, "rows": []}
     run = None
     for batch in args.batch:
-        row = measure(task, batch, horizon, args.repeats, args.skip_unneeded_fallback)
-        run = row.pop("run")
+        row, run = measure(task, batch, horizon, args.repeats, args.skip_unneeded_fallback)
         document["rows"].append(row)
         print(f"batch {batch}: {row['ms_per_control_step']:.3f} ms per control step", flush=True)
     if args.trace is not None and run is not None:

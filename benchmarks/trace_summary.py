@@ -33,6 +33,13 @@ def newest_trace(directory: Path) -> Path:
     return traces[-1]
 
 
+def trace_events(path: Path) -> list[dict[str, Any]]:
+    """The events of a perfetto_trace.json.gz (a list, or a document with `traceEvents`)."""
+    with gzip.open(path, "rt") as file:
+        document = json.load(file)
+    return document["traceEvents"] if isinstance(document, dict) else document
+
+
 def phase_operations(events: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per annotated phase: its window's length (us) and the operations (name -> [count, us]) in it."""
     processes = {event["pid"]: event["args"]["name"] for event in events
@@ -106,10 +113,7 @@ def main(argv: list[str] | None = None) -> None:
         path = newest_trace(args.directory)
     except FileNotFoundError as error:
         parser.error(str(error))
-    with gzip.open(path, "rt") as file:
-        document = json.load(file)
-    events = document["traceEvents"] if isinstance(document, dict) else document
-    phases = phase_operations(events)
+    phases = phase_operations(trace_events(path))
     if not phases:
         parser.error(f"{path} has no {PHASE_ANNOTATION}* annotations: it was not written by benchmarks.sweep_scale")
     print(f"Trace: {path}\n")
