@@ -8,21 +8,28 @@ For one task (`--task`, block Task 2 by default), on the device MuJoCo Warp runs
 - **the rollout against its physics**: one rollout of `--rollout-batch` on the Warp engine (the
   throughput benchmark's policy set: half the initial search distribution, half a training run's
   learned policies), against a jitted scan of the same physics without the control step (the same
-  `mjx.step` substeps and readings forward per control step, controls held at zero). The
-  difference bounds what the control step costs between the physics calls (the readings, the
-  policy, the passivity layer and the records) from above: at rest from the start state the
-  physics touches little and costs less than under the policies (BENCHMARKS.md, 2026-12-22; the
-  captured step below, at the rollouts' mid-horizon states, is the physics they meet). Medians of
-  `--repeats` after a first call that compiles.
-- **the physics step alone** (no JAX): MuJoCo Warp's `step` captured as a CUDA graph and replayed
-  `--steps` times (run uncaptured on a CPU), per number of worlds (`--worlds`) and solver setting
-  (`--solver`: changes of the task's `mjx_solver`, at `--rollout-batch` worlds), from states the
-  rollouts visited (each world one rollout's state at mid-horizon, cycling through them); physics
-  steps per second; and the readings forward without contacts and constraints that the engine runs
-  once per control step.
-- **the step's functions by time** (CUDA only; `--no-breakdown` skips it): MuJoCo Warp's
-  `EventTracer` around uncaptured steps at `--rollout-batch` worlds; their times include each
-  launch's cost, which a captured graph does not pay, so they show shares, not the step's time.
+  `mjx.step` substeps and readings forward per control step, controls held at zero, from the start
+  state). The physics alone runs at rest, where it touches little and costs less than under the
+  policies, so it bounds the physics of a rollout from below. Medians of `--repeats` after a first
+  call that compiles. Then one more rollout counts how often each MuJoCo Warp function captured
+  a CUDA graph anew (`counting_graph_captures`).
+- **the step along the horizon**: MuJoCo Warp's `step` alone (no JAX), captured as a CUDA graph
+  and replayed `--steps` times (run uncaptured on a CPU), with all `--rollout-batch` worlds at the
+  rollouts' states of each of `--state-steps` control steps; with its contacts and solver
+  iterations. Their mean, times the engine's calls, estimates the physics of a rollout at the
+  states it meets.
+- **the step by worlds and solver**, at the rollouts' states of mid-horizon (each world one
+  rollout's state, cycling through them): per number of worlds (`--worlds`, the task's solver)
+  and per solver setting (`--solver`: changes of the task's `mjx_solver`, at `--rollout-batch`
+  worlds); and the readings forward without contacts and constraints that the engine runs once
+  per control step.
+- **the step's stages** (`--no-stages` skips them), at the slowest state along the horizon: each
+  of the functions MuJoCo Warp's `step` calls in turn (kinematics, collision, constraint rows, the
+  rest of the position stage, velocity, actuation, smooth acceleration, the constraint solver,
+  the integrator), each captured as a CUDA graph of its own and replayed `--steps` times, against
+  the whole step captured the same way. Their sum exceeds the step by what a graph's launch
+  costs, a few microseconds each. The integrator's replays advance the state, so it runs last but
+  for the whole step.
 
 Writes `warp_physics.json` (with the device and versions) and `warp_physics.md` to `--out`.
 """
@@ -50,7 +57,8 @@ from imogic_jax.tasks.base import Task
 # Changes of the task's solver settings (`Task.mjx_solver`) that `--solver` can name.
 SOLVER_CHANGES = {"task": {}, "newton2_ls4": {"iterations": 2, "ls_iterations": 4},
                   "newton1_ls2": {"iterations": 1, "ls_iterations": 2},
-                  "elliptic": {"cone": "elliptic"}, "pyramidal": {"cone": "pyramidal"}}
+                  "elliptic": {"cone": "elliptic"}, "pyramidal": {"cone": "pyramidal"},
+                  "tolerance1e-6": {"tolerance": 1e-6}, "tolerance1e-5": {"tolerance": 1e-5}}
 
 
 def physics_only(task: Task, batch: int, horizon: int) -> Callable[[jax.Array], jax.Array]:
@@ -68,21 +76,20 @@ def physics_only(task: Task, batch: int, horizon: int) -> Callable[[jax.Array], 
     step = jax.vmap(mjx.step, in_axes=(None, 0))
     forward = jax.vmap(mjx.forward, in_axes=(None, 0))
 
-    def control(model, smooth, data):
+    def control(data, _):
         data = lax.fori_loop(0, task.timing.num_substeps, lambda _, d: step(model, d), data)
-        return forward(smooth, data)
+        return forward(smooth, data), None
 
     @jax.jit
-    def run(initial_qpos: jax.Array, model, smooth, template) -> jax.Array:
-        # (the models and the template as arguments, as the engine passes them: `WarpRollout`)
+    def run(initial_qpos: jax.Array) -> jax.Array:
         data = forward(smooth, jax.vmap(lambda q: template.replace(qpos=q))(initial_qpos))
-        return lax.scan(lambda d, _: (control(model, smooth, d), None), data, None, length=horizon)[0].qpos
+        return lax.scan(control, data, None, length=horizon)[0].qpos
 
-    return lambda initial_qpos: run(initial_qpos, model, smooth, template)
+    return run
 
 
-def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int) -> tuple[dict, np.ndarray, np.ndarray]:
-    """The engine's rollout and its physics alone, timed; and the states at mid-horizon (qpos, qvel)."""
+def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int) -> tuple[dict, np.ndarray]:
+    """The engine's rollout and its physics alone, timed; and the rollout's positions (batch, T + 1, nq)."""
     params = jax.tree.map(jnp.asarray, policy_set(task, batch, LEARNED.get(task.name)))
     starts = np.tile(task.initial_qpos(), (batch, 1))
     engine = make_rollout(task, backend="warp", num_rollouts=batch, horizon=horizon)
@@ -90,33 +97,93 @@ def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int) 
     physics = physics_only(task, batch, horizon)
     physics_times = timed(lambda: physics(jnp.asarray(starts, jnp.float32)), repeats)
     engine_s, physics_s = engine_times["median_s"], physics_times["median_s"]
-    qpos = np.asarray(engine(params, starts).qpos)  # (batch, T + 1, nq)
-    middle = horizon // 2
-    qvel = (qpos[:, min(middle + 1, horizon)] - qpos[:, max(middle - 1, 0)]) / (2 * task.timing.control_dt)
+    rollouts, captures = counting_graph_captures(lambda: engine(params, starts))
     physics_steps = batch * horizon * task.timing.num_substeps
     row = {"batch": batch, "horizon": horizon, "engine_s": engine_s, "engine_first_call_s": engine_times["first_s"],
            "physics_only_s": physics_s, "physics_only_first_call_s": physics_times["first_s"],
            "control_step_share": (engine_s - physics_s) / engine_s,
-           "engine_physics_steps_per_second": physics_steps / engine_s}
-    return row, qpos[:, middle], qvel
+           "engine_physics_steps_per_second": physics_steps / engine_s,
+           # (the final state's physics runs too, and is dropped: `WarpRollout`)
+           "calls_per_rollout": {"_step_shim": (horizon + 1) * task.timing.num_substeps, "_forward_shim": horizon + 2},
+           "graph_captures": captures}
+    return row, np.asarray(rollouts.qpos)
+
+
+def state_at(task: Task, qpos: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rollouts' qpos and qvel at control step `step`, from their positions (batch, T + 1, nq).
+
+    qvel by central differences over the neighbouring control steps.
+    """
+    last = qpos.shape[1] - 1
+    before, after = max(step - 1, 0), min(step + 1, last)
+    return qpos[:, step], (qpos[:, after] - qpos[:, before]) / ((after - before) * task.timing.control_dt)
+
+
+def counting_graph_captures(run: Callable[[], Any]) -> tuple[Any, list[dict]]:
+    """`run()`, and how often each MuJoCo Warp function of MJX ran its Python body meanwhile.
+
+    Warp's `jax_callable` (graph mode `WARP`, MJX's default) replays a CUDA graph for a call whose
+    buffer addresses it has seen, and otherwise runs the function's Python body to capture a new
+    graph, keeping the last `graph_cache_max` graphs of each function. After a first call, a
+    function that keeps capturing is one whose buffers cycle through more addresses than that.
+    Counts the bodies' runs by wrapping each registered function (in Warp's private registry, so a
+    Warp without it reports nothing); without CUDA every call runs the body.
+    """
+    from warp._src.jax import ffi as warp_ffi
+
+    callables = list(getattr(warp_ffi, "_FFI_CALLABLE_REGISTRY", {}).values())
+    counts = [0] * len(callables)
+    originals = [callable.func for callable in callables]
+
+    def counted(index: int, function: Callable) -> Callable:
+        def body(*args, **kwargs):
+            counts[index] += 1
+            return function(*args, **kwargs)
+        body.__module__ = function.__module__  # (Warp loads the function's module by this name)
+        return body
+
+    for index, callable in enumerate(callables):
+        callable.func = counted(index, callable.func)
+    try:
+        result = jax.block_until_ready(run())
+    finally:
+        for callable, original in zip(callables, originals, strict=True):
+            callable.func = original
+    return result, [{"function": _mjx_function_name(callable.func), "bodies_run": count,
+                     "graphs_cached": callable.graph_cache_size, "graph_cache_max": callable.graph_cache_max}
+                    for callable, count in zip(callables, counts, strict=True)]
+
+
+def _mjx_function_name(function: Callable) -> str:
+    """The MJX function inside MJX's FFI wrapper `function` (its closure holds it), else its own name."""
+    inner = [cell.cell_contents for cell in function.__closure__ or () if callable(cell.cell_contents)
+             and getattr(cell.cell_contents, "__name__", "func_wrapper") != "func_wrapper"]
+    return getattr(inner[0], "__name__", repr(inner[0])) if inner else function.__name__
 
 
 def _warp_state(task: Task, solver: dict, worlds: int, qpos: np.ndarray, qvel: np.ndarray):
     """MuJoCo Warp's model and data for `worlds` worlds at the given states (cycled), settled by one step."""
     import mujoco.mjx.third_party.mujoco_warp as mjw
-    import warp as wp
 
     mj_model = solver_model(task.model, {**task.mjx_solver, **solver})
     model = mjw.put_model(mj_model)
     model.opt.warn_overflow = 0
     capacity = task.warp_capacity
     data = mjw.make_data(mj_model, nworld=worlds, naconmax=worlds * capacity["contacts"], njmax=capacity["rows"])
-    picks = np.arange(worlds) % qpos.shape[0]
+    _set_state(model, data, qpos, qvel)
+    return model, data
+
+
+def _set_state(model, data, qpos: np.ndarray, qvel: np.ndarray) -> None:
+    """`data`'s worlds at the given states (cycled through), settled by one step."""
+    import mujoco.mjx.third_party.mujoco_warp as mjw
+    import warp as wp
+
+    picks = np.arange(data.nworld) % qpos.shape[0]
     data.qpos.assign(wp.array(qpos[picks].astype(np.float32)))
     data.qvel.assign(wp.array(qvel[picks].astype(np.float32)))
     mjw.step(model, data)
     wp.synchronize()
-    return model, data
 
 
 def _seconds_per_call(function: Callable[[], None], count: int) -> float:
@@ -138,6 +205,37 @@ def _seconds_per_call(function: Callable[[], None], count: int) -> float:
     return (time.perf_counter() - started) / count
 
 
+def _step_counts(data) -> dict[str, Any]:
+    """The contacts (all worlds) and the solver's iterations (per world) of `data`'s last step."""
+    iterations = data.solver_niter.numpy()  # (worlds,)
+    return {"contacts": int(data.nacon.numpy()[0]), "solver_iterations_mean": float(iterations.mean()),
+            "solver_iterations_max": int(iterations.max())}
+
+
+def along_the_horizon(task: Task, qpos: np.ndarray, control_steps: list[int], steps: int) -> dict[str, Any]:
+    """The step at the rollouts' states of several control steps (the task's solver, all rollouts).
+
+    Their mean, times the engine's calls of a rollout, estimates the physics the rollouts meet,
+    which the physics alone from the start state (at rest) understates.
+    """
+    import mujoco.mjx.third_party.mujoco_warp as mjw
+
+    model, data = _warp_state(task, {}, qpos.shape[0], *state_at(task, qpos, control_steps[0]))
+    rows = []
+    for control_step in control_steps:
+        _set_state(model, data, *state_at(task, qpos, control_step))
+        step_ms = 1e3 * _seconds_per_call(lambda: mjw.step(model, data), steps)
+        rows.append({"control_step": control_step, "step_ms": step_ms, **_step_counts(data)})
+        print(rows[-1], flush=True)
+    model.opt.disableflags = int(model.opt.disableflags) | _NO_CONTACTS_OR_CONSTRAINTS
+    forward_ms = 1e3 * _seconds_per_call(lambda: mjw.forward(model, data), steps)
+    horizon = qpos.shape[1] - 1
+    mean_step_ms = float(np.mean([row["step_ms"] for row in rows]))
+    estimate_s = 1e-3 * (mean_step_ms * (horizon + 1) * task.timing.num_substeps + forward_ms * (horizon + 2))
+    return {"worlds": qpos.shape[0], "rows": rows, "mean_step_ms": mean_step_ms, "readings_forward_ms": forward_ms,
+            "physics_of_a_rollout_s": estimate_s}
+
+
 def step_rows(task: Task, worlds: list[int], solvers: list[str], qpos: np.ndarray, qvel: np.ndarray,
               steps: int) -> list[dict]:
     """The physics step alone per number of worlds (the task's solver), then per solver at `qpos`'s count."""
@@ -149,7 +247,7 @@ def step_rows(task: Task, worlds: list[int], solvers: list[str], qpos: np.ndarra
         model, data = _warp_state(task, SOLVER_CHANGES[solver], count, qpos, qvel)
         step_s = _seconds_per_call(lambda model=model, data=data: mjw.step(model, data), steps)
         row = {"worlds": count, "solver": solver, "step_ms": step_s * 1e3, "physics_steps_per_second": count / step_s,
-               "contacts": int(data.nacon.numpy()[0])}
+               **_step_counts(data)}
         if solver == "task":
             model.opt.disableflags = int(model.opt.disableflags) | _NO_CONTACTS_OR_CONSTRAINTS
             row["readings_forward_ms"] = 1e3 * _seconds_per_call(
@@ -159,26 +257,37 @@ def step_rows(task: Task, worlds: list[int], solvers: list[str], qpos: np.ndarra
     return rows
 
 
-def breakdown(task: Task, worlds: int, qpos: np.ndarray, qvel: np.ndarray, steps: int) -> dict[str, Any]:
-    """The step's functions (nested) by mean ms per call, from MuJoCo Warp's EventTracer."""
+def _stages(model) -> list[tuple[str, Callable]]:
+    """MuJoCo Warp's `step`, function by function in its order, as `forward.step` calls them."""
     import mujoco.mjx.third_party.mujoco_warp as mjw
-    import warp as wp
-    from mujoco.mjx.third_party.mujoco_warp._src import warp_util
+    from mujoco.mjx.third_party.mujoco_warp._src import smooth, types
 
-    if not wp.get_device().is_cuda:
-        return {"skipped": "MuJoCo Warp's event tracer times CUDA events: a CUDA device only"}
+    integrators = {types.IntegratorType.EULER: mjw.euler, types.IntegratorType.RK4: mjw.rungekutta4,
+                   types.IntegratorType.IMPLICITFAST: mjw.implicit, types.IntegratorType.IMPLICIT: mjw.implicit}
+    integrator = integrators[model.opt.integrator]
+
+    def rest_of_position(m, d):  # what `fwd_position` runs after kinematics, collision and the rows
+        smooth.crb(m, d)
+        smooth.tendon_armature(m, d)
+        smooth.transmission(m, d)
+
+    return [("kinematics", mjw.fwd_kinematics), ("collision", mjw.collision), ("constraint rows", mjw.make_constraint),
+            ("inertia (crb), transmission", rest_of_position), ("velocity", mjw.fwd_velocity),
+            ("actuation", mjw.fwd_actuation),
+            ("smooth acceleration (factor M, solve)", lambda m, d: mjw.fwd_acceleration(m, d, factorize=True)),
+            ("constraint solver", mjw.solve), (f"integrator ({integrator.__name__})", integrator)]
+
+
+def stage_rows(task: Task, worlds: int, qpos: np.ndarray, qvel: np.ndarray, steps: int) -> dict[str, Any]:
+    """The step's stages and the whole step, each replayed alone (ms a call) at `worlds` worlds."""
+    import mujoco.mjx.third_party.mujoco_warp as mjw
+
     model, data = _warp_state(task, {}, worlds, qpos, qvel)
-    with warp_util.EventTracer(enabled=True) as tracer:
-        for _ in range(steps):
-            mjw.step(model, data)
-        wp.synchronize()
-        trace = tracer.trace()
-
-    def tree(node: dict) -> dict[str, Any]:
-        return {name: {"ms": sum(events) / max(len(events), 1), "calls": len(events), "inside": tree(inside)}
-                for name, (events, inside) in node.items()}
-
-    return {"worlds": worlds, "functions": tree(trace)}
+    stages = [{"stage": name, "ms": 1e3 * _seconds_per_call(lambda f=function: f(model, data), steps)}
+              for name, function in _stages(model)]
+    step_ms = 1e3 * _seconds_per_call(lambda: mjw.step(model, data), steps)
+    return {"worlds": worlds, "contacts": int(data.nacon.numpy()[0]), "stages": stages, "step_ms": step_ms,
+            "sum_of_stages_ms": sum(row["ms"] for row in stages)}
 
 
 def markdown(document: dict) -> str:
@@ -189,26 +298,44 @@ def markdown(document: dict) -> str:
              "|---|---|---|---|---|",
              f"| {rollout['batch']} x {rollout['horizon']} control steps | {rollout['engine_s']:.3f} | "
              f"{rollout['physics_only_s']:.3f} | {rollout['control_step_share']:.0%} | "
-             f"{rollout['engine_physics_steps_per_second']:.3g} |", "",
-             "| worlds | solver | step [ms] | physics steps/s | contacts | readings forward [ms] |",
-             "|---|---|---|---|---|---|"]
+             f"{rollout['engine_physics_steps_per_second']:.3g} |", ""]
+    captures = [row for row in rollout["graph_captures"] if row["bodies_run"]]
+    if captures:
+        calls = rollout["calls_per_rollout"]
+        lines += ["MuJoCo Warp's functions in one more rollout (their Python bodies run to capture a CUDA graph, "
+                  "or at every call without graphs):", "",
+                  "| function | calls a rollout | bodies run | graphs cached (most) |", "|---|---|---|---|"]
+        lines += [f"| {row['function']} | {calls.get(row['function'], '-')} | {row['bodies_run']} | "
+                  f"{row['graphs_cached']} ({row['graph_cache_max']}) |" for row in captures]
+        lines.append("")
+    along = document["along_the_horizon"]
+    lines += [f"The step at the rollouts' states along the horizon ({along['worlds']} worlds, the task's solver):", "",
+              "| state at control step | step [ms] | contacts | solver iterations, mean / max |", "|---|---|---|---|"]
+    lines += [f"| {row['control_step']} | {row['step_ms']:.3f} | {row['contacts']} | "
+              f"{row['solver_iterations_mean']:.1f} / {row['solver_iterations_max']} |" for row in along["rows"]]
+    lines += ["", f"Mean step {along['mean_step_ms']:.3f} ms, readings forward {along['readings_forward_ms']:.3f} ms: "
+              f"**{along['physics_of_a_rollout_s']:.3f} s of physics a rollout at these states**, against the engine's "
+              f"{rollout['engine_s']:.3f} s.", "",
+              "At the middle state:", "",
+              "| worlds | solver | step [ms] | physics steps/s | contacts | solver iterations, mean / max | "
+             "readings forward [ms] |",
+             "|---|---|---|---|---|---|---|"]
     for row in document["steps"]:
         forward = row.get("readings_forward_ms")
         lines.append(f"| {row['worlds']} | {row['solver']} | {row['step_ms']:.3f} | "
                      f"{row['physics_steps_per_second']:.3g} | {row['contacts']} | "
+                     f"{row['solver_iterations_mean']:.1f} / {row['solver_iterations_max']} | "
                      f"{'-' if forward is None else f'{forward:.3f}'} |")
-    functions = document["breakdown"].get("functions")
-    if functions:
-        lines += ["", f"The step's functions at {document['breakdown']['worlds']} worlds (uncaptured, mean ms a call):",
-                  "", "| function | ms |", "|---|---|"]
-
-        def add(node: dict, depth: int) -> None:
-            for name, entry in sorted(node.items(), key=lambda item: -item[1]["ms"]):
-                lines.append(f"| {'&nbsp;' * 4 * depth}{name} | {entry['ms']:.3f} |")
-                if depth < 2:
-                    add(entry["inside"], depth + 1)
-
-        add(functions, 0)
+    stages = document["stages"]
+    if "stages" in stages:
+        lines += ["", f"The step's stages at {stages['worlds']} worlds, at the state of control step "
+                  f"{stages['control_step']} (the slowest above; {stages['contacts']} contacts), each replayed alone:",
+                  "", "| stage | ms | share of the step |", "|---|---|---|"]
+        lines += [f"| {row['stage']} | {row['ms']:.3f} | {row['ms'] / stages['step_ms']:.0%} |"
+                  for row in stages["stages"]]
+        lines += [f"| sum of the stages | {stages['sum_of_stages_ms']:.3f} | "
+                  f"{stages['sum_of_stages_ms'] / stages['step_ms']:.0%} |",
+                  f"| the whole step | {stages['step_ms']:.3f} | 100% |"]
     return "\n".join(lines)
 
 
@@ -221,7 +348,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--worlds", nargs="+", type=positive_integer, default=[4096, 15360, 65536])
     parser.add_argument("--solver", nargs="+", choices=tuple(SOLVER_CHANGES), default=list(SOLVER_CHANGES))
     parser.add_argument("--steps", type=positive_integer, default=100, help="replays of the step per timing")
-    parser.add_argument("--no-breakdown", dest="breakdown", action="store_false")
+    parser.add_argument("--state-steps", nargs="+", type=positive_integer, default=None,
+                        help="control steps whose states the step is timed at; 8 spread over the horizon by default")
+    parser.add_argument("--no-stages", dest="stages", action="store_false")
     parser.add_argument("--out", type=Path, default=Path("results/warp_physics"))
     args = parser.parse_args(argv)
     reason = warp_available()
@@ -230,12 +359,18 @@ def main(argv: list[str] | None = None) -> None:
     configure_runtime()
     task = make_task(args.task)
     horizon = task.timing.horizon if args.horizon is None else args.horizon
+    if args.state_steps is not None and max(args.state_steps) > horizon:
+        parser.error(f"--state-steps must be at most the horizon ({horizon}), got {max(args.state_steps)}")
+    state_steps = args.state_steps or sorted({int(step) for step in np.linspace(1, horizon, 8)})
     document: dict[str, Any] = {**machine(), "task": task.name}
-    document["rollout"], qpos, qvel = rollout_against_physics(task, args.rollout_batch, horizon, args.repeats)
+    document["rollout"], qpos = rollout_against_physics(task, args.rollout_batch, horizon, args.repeats)
     print(document["rollout"], flush=True)
-    document["steps"] = step_rows(task, args.worlds, args.solver, qpos, qvel, args.steps)
-    document["breakdown"] = (breakdown(task, args.rollout_batch, qpos, qvel, min(args.steps, 3)) if args.breakdown
-                             else {"skipped": "--no-breakdown"})
+    document["along_the_horizon"] = along_the_horizon(task, qpos, state_steps, args.steps)
+    document["steps"] = step_rows(task, args.worlds, args.solver, *state_at(task, qpos, horizon // 2), args.steps)
+    slowest = max(document["along_the_horizon"]["rows"], key=lambda row: row["step_ms"])["control_step"]
+    document["stages"] = ({"control_step": slowest,
+                           **stage_rows(task, args.rollout_batch, *state_at(task, qpos, slowest), args.steps)}
+                          if args.stages else {"skipped": "--no-stages"})
     write_outputs(args.out, "warp_physics", document, markdown(document))
 
 

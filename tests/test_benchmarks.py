@@ -123,7 +123,7 @@ def test_the_loop_overhead_refuses_a_single_iteration(capsys):
 
 
 def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(tmp_path):
-    # On this CPU MuJoCo Warp runs its CPU kernels uncaptured, and the event tracer (CUDA) is skipped.
+    # On this CPU MuJoCo Warp runs its CPU kernels uncaptured.
     arguments = ["--rollout-batch", "2", "--horizon", "1", "--worlds", "2", "--steps", "1", "--repeats", "1",
                  "--solver", "task", "--out", str(tmp_path)]
     result = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", *arguments], cwd=REPO,
@@ -132,13 +132,25 @@ def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(t
     document = json.loads((tmp_path / "warp_physics.json").read_text())
     rollout = document["rollout"]
     assert rollout["batch"] == 2 and rollout["engine_s"] > 0 and rollout["physics_only_s"] > 0
+    # Without CUDA every call of a MuJoCo Warp function runs its body: the count is the engine's calls.
+    bodies = {row["function"]: row["bodies_run"] for row in rollout["graph_captures"] if row["bodies_run"]}
+    assert bodies == rollout["calls_per_rollout"] == {"_step_shim": 2 * 5, "_forward_shim": 3}, bodies
+    along = document["along_the_horizon"]
+    assert [row["control_step"] for row in along["rows"]] == [1] and along["physics_of_a_rollout_s"] > 0
     assert [(row["worlds"], row["solver"]) for row in document["steps"]] == [(2, "task")]
     assert document["steps"][0]["physics_steps_per_second"] > 0 and document["steps"][0]["readings_forward_ms"] > 0
-    assert "CUDA" in document["breakdown"]["skipped"]
+    stages = document["stages"]
+    names = [row["stage"] for row in stages["stages"]]
+    assert names[:3] == ["kinematics", "collision", "constraint rows"] and names[-1] == "integrator (implicit)", names
+    assert all(row["ms"] > 0 for row in stages["stages"]) and stages["step_ms"] > 0
+    assert "| the whole step |" in (tmp_path / "warp_physics.md").read_text()
     assert "| 2 | task |" in (tmp_path / "warp_physics.md").read_text()
     bad = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", "--worlds", "0"], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "must be an integer >= 1, got 0" in bad.stderr, bad.stderr
+    late = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", "--horizon", "4", "--state-steps", "5"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert late.returncode == 2 and "at most the horizon (4), got 5" in late.stderr, late.stderr
 
 
 def test_the_control_step_is_timed_alone_and_its_trace_lists_its_operations(tmp_path, capsys):

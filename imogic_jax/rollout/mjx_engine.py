@@ -31,7 +31,7 @@ with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
 CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
-SOLVER_KEYS = ("iterations", "ls_iterations", "cone")
+SOLVER_KEYS = ("iterations", "ls_iterations", "tolerance", "cone")
 
 
 def solver_model(model: mujoco.MjModel, solver: Mapping[str, Any]) -> mujoco.MjModel:
@@ -42,7 +42,8 @@ def solver_model(model: mujoco.MjModel, solver: Mapping[str, Any]) -> mujoco.MjM
     model without contacts (it indexes with an empty float array).
 
     Raises:
-        ValueError: an unknown key, a count below 1, or an unknown cone.
+        ValueError: an unknown key, a count below 1, a tolerance that is not a positive number, or an
+            unknown cone.
     """
     no_contacts = bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT)
     if not solver and not no_contacts:
@@ -53,6 +54,11 @@ def solver_model(model: mujoco.MjModel, solver: Mapping[str, Any]) -> mujoco.MjM
         if key in solver:
             require(is_int(solver[key]) and solver[key] >= 1, f"mjx_solver.{key}", solver[key], "an integer >= 1")
             setattr(changed.opt, key, int(solver[key]))
+    if "tolerance" in solver:
+        tolerance = solver["tolerance"]
+        require(isinstance(tolerance, int | float) and not isinstance(tolerance, bool) and tolerance > 0,
+                "mjx_solver.tolerance", tolerance, "a number > 0")
+        changed.opt.tolerance = float(tolerance)
     if "cone" in solver:
         require(solver["cone"] in CONES, "mjx_solver.cone", solver["cone"], f"one of {tuple(CONES)}")
         changed.opt.cone = CONES[solver["cone"]]

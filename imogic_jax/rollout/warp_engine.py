@@ -95,7 +95,7 @@ class WarpRollout:
             rows = data._impl.nefc.reshape(-1)
             return _Usage(jnp.broadcast_to(jnp.max(data._impl.nacon), rows.shape), rows)
 
-        def physics(model: mjx.Model, smooth: mjx.Model, data: mjx.Data, most: _Usage) -> tuple[mjx.Data, _Usage]:
+        def physics(data: mjx.Data, most: _Usage) -> tuple[mjx.Data, _Usage]:
             def substep(_, carry):
                 data, most = carry
                 data = step(model, data)
@@ -104,8 +104,7 @@ class WarpRollout:
             data, most = lax.fori_loop(0, num_substeps, substep, (data, most))
             return forward(smooth, data), most
 
-        def batch(params: IMogicParams, initial_qpos: jax.Array, model: mjx.Model, smooth: mjx.Model,
-                  template: mjx.Data) -> tuple[Rollouts, _Usage]:
+        def batch(params: IMogicParams, initial_qpos: jax.Array) -> tuple[Rollouts, _Usage]:
             start = forward(smooth, jax.vmap(lambda q: template.replace(qpos=q))(initial_qpos))
 
             def control(carry, step_flags):
@@ -125,7 +124,7 @@ class WarpRollout:
                 # The final state's physics runs too, and its state and counts are dropped: a
                 # branch on `is_final` would be a conditional, whose predicate a GPU reads back
                 # to the host at every control step, idling the device while the host catches up.
-                data, stepped = physics(model, smooth, data, most)
+                data, stepped = physics(data, most)
                 most = jax.tree.map(lambda kept, new: jnp.where(is_final, kept, new), most, stepped)
                 return (data, wrench, tank, alive, most), record
 
@@ -139,12 +138,7 @@ class WarpRollout:
             records = jax.tree.map(lambda leaf: jnp.swapaxes(leaf, 0, 1), records)  # (B, T + 1, ...)
             return summarize_records(records, decimation=decimation), most
 
-        # The models and the data template enter as arguments, not as constants of the program:
-        # XLA moves constants into the loops and rebuilds the ones MuJoCo Warp's calls reshape
-        # (some 40 small kernels around every call of `step` and `forward`, 6 calls a control
-        # step), where arguments are reshaped in place.
-        program = jit_split(batch, mesh, num_split=2, num_replicated=3)
-        self.compiled = lambda params, initial_qpos: program(params, initial_qpos, model, smooth, template)
+        self.compiled = jit_split(batch, mesh, num_split=2)
 
     def __call__(self, params: IMogicParams, initial_qpos) -> Rollouts:
         """Rolls out `params` (float32) from `initial_qpos` (num_rollouts, nq).

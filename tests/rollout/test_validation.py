@@ -113,9 +113,12 @@ def test_mjx_solver_settings_apply_to_a_copy_and_bad_ones_are_named(point_mass_t
     assert (changed.opt.iterations, changed.opt.ls_iterations, int(changed.opt.cone)) == (4, 8, 0)  # pyramidal
     assert (block.model.opt.iterations, block.model.opt.ls_iterations) == (20, 50)  # the native engine's stay
     assert solver_model(point_mass_task.model, {}) is point_mass_task.model
+    assert solver_model(block.model, {"tolerance": 1e-6}).opt.tolerance == 1e-6 and block.model.opt.tolerance == 1e-8
     for settings, message in (({"iterations": 0}, "mjx_solver.iterations = 0"),
                               ({"cone": "round"}, "mjx_solver.cone = 'round'"),
-                              ({"tolerance": 1e-9}, "unknown MJX solver setting")):
+                              ({"tolerance": 0.0}, "mjx_solver.tolerance = 0.0"),
+                              ({"tolerance": "1e-6"}, "mjx_solver.tolerance = '1e-6'"),
+                              ({"noslip": 2}, "unknown MJX solver setting")):
         with pytest.raises(ValueError, match=message):
             solver_model(block.model, settings)
 
