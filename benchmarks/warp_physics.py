@@ -133,7 +133,7 @@ def counting_graph_captures(run: Callable[[], Any]) -> tuple[Any, list[dict]]:
 
     callables = list(getattr(warp_ffi, "_FFI_CALLABLE_REGISTRY", {}).values())
     counts = [0] * len(callables)
-    originals = [callable.func for callable in callables]
+    originals = [warp_callable.func for warp_callable in callables]
 
     def counted(index: int, function: Callable) -> Callable:
         def body(*args, **kwargs):
@@ -142,16 +142,16 @@ def counting_graph_captures(run: Callable[[], Any]) -> tuple[Any, list[dict]]:
         body.__module__ = function.__module__  # (Warp loads the function's module by this name)
         return body
 
-    for index, callable in enumerate(callables):
-        callable.func = counted(index, callable.func)
+    for index, warp_callable in enumerate(callables):
+        warp_callable.func = counted(index, warp_callable.func)
     try:
         result = jax.block_until_ready(run())
     finally:
-        for callable, original in zip(callables, originals, strict=True):
-            callable.func = original
-    return result, [{"function": _mjx_function_name(callable.func), "bodies_run": count,
-                     "graphs_cached": callable.graph_cache_size, "graph_cache_max": callable.graph_cache_max}
-                    for callable, count in zip(callables, counts, strict=True)]
+        for warp_callable, original in zip(callables, originals, strict=True):
+            warp_callable.func = original
+    return result, [{"function": _mjx_function_name(warp_callable.func), "bodies_run": count,
+                     "graphs_cached": warp_callable.graph_cache_size, "graph_cache_max": warp_callable.graph_cache_max}
+                    for warp_callable, count in zip(callables, counts, strict=True)]
 
 
 def _mjx_function_name(function: Callable) -> str:
