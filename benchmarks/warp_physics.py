@@ -12,7 +12,8 @@ For one task (`--task`, block Task 2 by default), on the device MuJoCo Warp runs
   state). The physics alone runs at rest, where it touches little and costs less than under the
   policies, so it bounds the physics of a rollout from below. Medians of `--repeats` after a first
   call that compiles. Then one more rollout counts how often each MuJoCo Warp function captured
-  a CUDA graph anew (`counting_graph_captures`).
+  a CUDA graph anew (`counting_graph_captures`), and with `--graph-cache-max` the engine is timed
+  again keeping that many graphs per function.
 - **the step along the horizon**: MuJoCo Warp's `step` alone (no JAX), captured as a CUDA graph
   and replayed `--steps` times (run uncaptured on a CPU), with all `--rollout-batch` worlds at the
   rollouts' states of each of `--state-steps` control steps; with its contacts and solver
@@ -88,8 +89,13 @@ def physics_only(task: Task, batch: int, horizon: int) -> Callable[[jax.Array], 
     return run
 
 
-def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int) -> tuple[dict, np.ndarray]:
-    """The engine's rollout and its physics alone, timed; and the rollout's positions (batch, T + 1, nq)."""
+def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int,
+                            graph_cache_max: int | None = None) -> tuple[dict, np.ndarray]:
+    """The engine's rollout and its physics alone, timed; and the rollout's positions (batch, T + 1, nq).
+
+    With `graph_cache_max`, the engine is timed once more with that many CUDA graphs kept per
+    MuJoCo Warp function (Warp's default: 32).
+    """
     params = jax.tree.map(jnp.asarray, policy_set(task, batch, LEARNED.get(task.name)))
     starts = np.tile(task.initial_qpos(), (batch, 1))
     engine = make_rollout(task, backend="warp", num_rollouts=batch, horizon=horizon)
@@ -106,7 +112,20 @@ def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int) 
            # (the final state's physics runs too, and is dropped: `WarpRollout`)
            "calls_per_rollout": {"_step_shim": (horizon + 1) * task.timing.num_substeps, "_forward_shim": horizon + 2},
            "graph_captures": captures}
+    if graph_cache_max is not None:
+        for warp_callable in _warp_callables():
+            warp_callable.graph_cache_max = graph_cache_max
+        times = timed(lambda: engine(params, starts), repeats)
+        row["with_graph_cache_max"] = {"graph_cache_max": graph_cache_max, "engine_s": times["median_s"],
+                                       "engine_first_call_s": times["first_s"]}
     return row, np.asarray(rollouts.qpos)
+
+
+def _warp_callables() -> list:
+    """Warp's `jax_callable`s made so far (MJX's MuJoCo Warp functions), from Warp's private registry."""
+    from warp._src.jax import ffi as warp_ffi
+
+    return list(getattr(warp_ffi, "_FFI_CALLABLE_REGISTRY", {}).values())
 
 
 def state_at(task: Task, qpos: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
@@ -129,9 +148,7 @@ def counting_graph_captures(run: Callable[[], Any]) -> tuple[Any, list[dict]]:
     Counts the bodies' runs by wrapping each registered function (in Warp's private registry, so a
     Warp without it reports nothing); without CUDA every call runs the body.
     """
-    from warp._src.jax import ffi as warp_ffi
-
-    callables = list(getattr(warp_ffi, "_FFI_CALLABLE_REGISTRY", {}).values())
+    callables = _warp_callables()
     counts = [0] * len(callables)
     originals = [warp_callable.func for warp_callable in callables]
 
@@ -308,6 +325,10 @@ def markdown(document: dict) -> str:
         lines += [f"| {row['function']} | {calls.get(row['function'], '-')} | {row['bodies_run']} | "
                   f"{row['graphs_cached']} ({row['graph_cache_max']}) |" for row in captures]
         lines.append("")
+    if "with_graph_cache_max" in rollout:
+        again = rollout["with_graph_cache_max"]
+        lines += [f"The engine again with {again['graph_cache_max']} graphs kept per function: "
+                  f"{again['engine_s']:.3f} s a rollout (first call {again['engine_first_call_s']:.1f} s).", ""]
     along = document["along_the_horizon"]
     lines += [f"The step at the rollouts' states along the horizon ({along['worlds']} worlds, the task's solver):", "",
               "| state at control step | step [ms] | contacts | solver iterations, mean / max |", "|---|---|---|---|"]
@@ -350,6 +371,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=positive_integer, default=100, help="replays of the step per timing")
     parser.add_argument("--state-steps", nargs="+", type=positive_integer, default=None,
                         help="control steps whose states the step is timed at; 8 spread over the horizon by default")
+    parser.add_argument("--graph-cache-max", type=positive_integer, default=None,
+                        help="also time the engine with this many CUDA graphs kept per MuJoCo Warp function")
     parser.add_argument("--no-stages", dest="stages", action="store_false")
     parser.add_argument("--out", type=Path, default=Path("results/warp_physics"))
     args = parser.parse_args(argv)
@@ -363,7 +386,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--state-steps must be at most the horizon ({horizon}), got {max(args.state_steps)}")
     state_steps = args.state_steps or sorted({int(step) for step in np.linspace(1, horizon, 8)})
     document: dict[str, Any] = {**machine(), "task": task.name}
-    document["rollout"], qpos = rollout_against_physics(task, args.rollout_batch, horizon, args.repeats)
+    document["rollout"], qpos = rollout_against_physics(task, args.rollout_batch, horizon, args.repeats,
+                                                        args.graph_cache_max)
     print(document["rollout"], flush=True)
     document["along_the_horizon"] = along_the_horizon(task, qpos, state_steps, args.steps)
     document["steps"] = step_rows(task, args.worlds, args.solver, *state_at(task, qpos, horizon // 2), args.steps)
