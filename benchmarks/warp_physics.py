@@ -303,7 +303,7 @@ def stage_rows(task: Task, worlds: int, qpos: np.ndarray, qvel: np.ndarray, step
     stages = [{"stage": name, "ms": 1e3 * _seconds_per_call(lambda f=function: f(model, data), steps)}
               for name, function in _stages(model)]
     step_ms = 1e3 * _seconds_per_call(lambda: mjw.step(model, data), steps)
-    return {"worlds": worlds, "contacts": int(data.nacon.numpy()[0]), "stages": stages, "step_ms": step_ms,
+    return {"worlds": worlds, **_step_counts(data), "stages": stages, "step_ms": step_ms,
             "sum_of_stages_ms": sum(row["ms"] for row in stages)}
 
 
