@@ -24,17 +24,21 @@ from typing import Any
 from benchmarks.sweep_scale import PHASE_ANNOTATION
 
 
-def newest_trace(directory: Path) -> Path:
-    """The newest perfetto_trace.json.gz below `directory`; FileNotFoundError naming it otherwise."""
-    traces = sorted(Path(directory).rglob("perfetto_trace.json.gz"), key=lambda path: path.stat().st_mtime)
+def newest_trace(directory: Path, pattern: str = "perfetto_trace.json.gz") -> Path:
+    """The newest file named like `pattern` below `directory`; FileNotFoundError naming it otherwise.
+
+    `jax.profiler.trace(..., create_perfetto_trace=True)` writes `perfetto_trace.json.gz`, and
+    without it `<host>.trace.json.gz` (pattern `*.trace.json.gz`).
+    """
+    traces = sorted(Path(directory).rglob(pattern), key=lambda path: path.stat().st_mtime)
     if not traces:
-        raise FileNotFoundError(f"no perfetto_trace.json.gz below {directory} (run benchmarks.sweep_scale "
+        raise FileNotFoundError(f"no {pattern} below {directory} (run benchmarks.sweep_scale "
                                 "with --trace, or jax.profiler.trace(..., create_perfetto_trace=True))")
     return traces[-1]
 
 
 def trace_events(path: Path) -> list[dict[str, Any]]:
-    """The events of a perfetto_trace.json.gz (a list, or a document with `traceEvents`)."""
+    """The events of a trace file (a list, or a document with `traceEvents`)."""
     with gzip.open(path, "rt") as file:
         document = json.load(file)
     return document["traceEvents"] if isinstance(document, dict) else document
@@ -62,6 +66,31 @@ def phase_operations(events: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 totals[event["name"]][1] += event["dur"]
         phases[phase] = {"wall_us": end - start, "operations": dict(totals)}
     return phases
+
+
+def operations_by_line(events: list[dict[str, Any]]) -> dict[str, dict[str, list[float]]]:
+    """The operations (name -> [count, us]) of a whole trace, by where they ran.
+
+    `device`: on the devices' streams; `python`: the Python functions the host ran (the profiler's
+    `$file:line name` events; they nest, so a caller's total includes its callees').
+    """
+    processes = {event["pid"]: event["args"]["name"] for event in events
+                 if event.get("ph") == "M" and event.get("name") == "process_name"}
+    threads = {(event["pid"], event["tid"]): event["args"]["name"] for event in events
+               if event.get("ph") == "M" and event.get("name") == "thread_name"}
+    devices = {line for line in _operation_lines(processes, threads)
+               if processes.get(line[0], "").startswith("/device:")}
+    totals: dict[str, collections.defaultdict[str, list[float]]] = {
+        kind: collections.defaultdict(lambda: [0, 0.0]) for kind in ("device", "python")}
+    for event in events:
+        if event.get("ph") != "X":
+            continue
+        kind = ("device" if (event["pid"], event["tid"]) in devices
+                else "python" if event["name"].startswith("$") else None)
+        if kind is not None:
+            totals[kind][event["name"]][0] += 1
+            totals[kind][event["name"]][1] += event.get("dur", 0.0)
+    return {kind: dict(operations) for kind, operations in totals.items()}
 
 
 def _operation_lines(processes: dict[int, str], threads: dict[tuple[int, int], str]) -> set[tuple[int, int]]:

@@ -13,7 +13,8 @@ For one task (`--task`, block Task 2 by default), on the device MuJoCo Warp runs
   policies, so it bounds the physics of a rollout from below. Medians of `--repeats` after a first
   call that compiles. Then one more rollout counts how often each MuJoCo Warp function captured
   a CUDA graph anew (`counting_graph_captures`), and with `--graph-cache-max` the engine is timed
-  again keeping that many graphs per function.
+  again keeping that many graphs per function. With `--trace DIR`, one more rollout is traced with
+  `jax.profiler` (the host's Python functions, the devices' operations).
 - **the step along the horizon**: MuJoCo Warp's `step` alone (no JAX), captured as a CUDA graph
   and replayed `--steps` times (run uncaptured on a CPU), with all `--rollout-batch` worlds at the
   rollouts' states of each of `--state-steps` control steps; with its contacts and solver
@@ -47,6 +48,7 @@ import numpy as np
 from jax import lax
 
 from benchmarks.throughput import LEARNED, policy_set, positive_integer
+from benchmarks.trace_summary import newest_trace, operations_by_line, trace_events
 from benchmarks.training_runs import machine, timed, write_outputs
 from imogic_jax.rollout import make_rollout
 from imogic_jax.rollout.mjx_engine import mjx, solver_model
@@ -90,11 +92,13 @@ def physics_only(task: Task, batch: int, horizon: int) -> Callable[[jax.Array], 
 
 
 def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int,
-                            graph_cache_max: int | None = None) -> tuple[dict, np.ndarray]:
+                            graph_cache_max: int | None = None, trace: Path | None = None,
+                            top: int = 12) -> tuple[dict, np.ndarray]:
     """The engine's rollout and its physics alone, timed; and the rollout's positions (batch, T + 1, nq).
 
-    With `graph_cache_max`, the engine is timed once more with that many CUDA graphs kept per
-    MuJoCo Warp function (Warp's default: 32).
+    With `trace`, one more rollout is traced there (`traced_call`). With `graph_cache_max`, the
+    engine is timed once more with that many CUDA graphs kept per MuJoCo Warp function (Warp's
+    default: 32).
     """
     params = jax.tree.map(jnp.asarray, policy_set(task, batch, LEARNED.get(task.name)))
     starts = np.tile(task.initial_qpos(), (batch, 1))
@@ -112,6 +116,8 @@ def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int,
            # (the final state's physics runs too, and is dropped: `WarpRollout`)
            "calls_per_rollout": {"_step_shim": (horizon + 1) * task.timing.num_substeps, "_forward_shim": horizon + 2},
            "graph_captures": captures}
+    if trace is not None:
+        row["trace"] = traced_call(lambda: engine(params, starts), trace, top)
     if graph_cache_max is not None:
         for warp_callable in _warp_callables():
             warp_callable.graph_cache_max = graph_cache_max
@@ -119,6 +125,23 @@ def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int,
         row["with_graph_cache_max"] = {"graph_cache_max": graph_cache_max, "engine_s": times["median_s"],
                                        "engine_first_call_s": times["first_s"]}
     return row, np.asarray(rollouts.qpos)
+
+
+def traced_call(run: Callable[[], Any], directory: Path, top: int) -> dict[str, Any]:
+    """One call of `run` under `jax.profiler`, traced to `directory`.
+
+    Its wall time, the devices' busy time, and the `top` largest device operations and host Python
+    functions (which nest).
+    """
+    with jax.profiler.trace(str(directory)):  # (no Perfetto trace: BENCHMARKS.md, a traced Warp rollout)
+        started = time.perf_counter()
+        jax.block_until_ready(run())
+        wall_s = time.perf_counter() - started
+    operations = operations_by_line(trace_events(newest_trace(directory, "*.trace.json.gz")))
+    largest = {kind: [{"name": name, "count": count, "s": us / 1e6}
+                      for name, (count, us) in sorted(found.items(), key=lambda item: -item[1][1])[:top]]
+               for kind, found in operations.items()}
+    return {"wall_s": wall_s, "device_busy_s": sum(us for _, us in operations["device"].values()) / 1e6, **largest}
 
 
 def _warp_callables() -> list:
@@ -325,6 +348,15 @@ def markdown(document: dict) -> str:
         lines += [f"| {row['function']} | {calls.get(row['function'], '-')} | {row['bodies_run']} | "
                   f"{row['graphs_cached']} ({row['graph_cache_max']}) |" for row in captures]
         lines.append("")
+    if "trace" in rollout:
+        trace = rollout["trace"]
+        lines += [f"One more rollout under `jax.profiler`: {trace['wall_s']:.3f} s, the device busy "
+                  f"{trace['device_busy_s']:.3f} s of it. The largest operations:", "",
+                  "| where | operation | count | total [s] |", "|---|---|---|---|"]
+        lines += [f"| {where} | `{row['name'][:90]}` | {row['count']} | {row['s']:.3f} |"
+                  for kind, where in (("python", "host, Python (nested)"), ("device", "device"))
+                  for row in trace[kind]]
+        lines.append("")
     if "with_graph_cache_max" in rollout:
         again = rollout["with_graph_cache_max"]
         lines += [f"The engine again with {again['graph_cache_max']} graphs kept per function: "
@@ -373,6 +405,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="control steps whose states the step is timed at; 8 spread over the horizon by default")
     parser.add_argument("--graph-cache-max", type=positive_integer, default=None,
                         help="also time the engine with this many CUDA graphs kept per MuJoCo Warp function")
+    parser.add_argument("--trace", type=Path, default=None,
+                        help="trace one more rollout with jax.profiler here, and list its largest operations")
+    parser.add_argument("--top", type=positive_integer, default=12, help="operations listed per line of the trace")
     parser.add_argument("--no-stages", dest="stages", action="store_false")
     parser.add_argument("--out", type=Path, default=Path("results/warp_physics"))
     args = parser.parse_args(argv)
@@ -387,7 +422,7 @@ def main(argv: list[str] | None = None) -> None:
     state_steps = args.state_steps or sorted({int(step) for step in np.linspace(1, horizon, 8)})
     document: dict[str, Any] = {**machine(), "task": task.name}
     document["rollout"], qpos = rollout_against_physics(task, args.rollout_batch, horizon, args.repeats,
-                                                        args.graph_cache_max)
+                                                        args.graph_cache_max, args.trace, args.top)
     print(document["rollout"], flush=True)
     document["along_the_horizon"] = along_the_horizon(task, qpos, state_steps, args.steps)
     document["steps"] = step_rows(task, args.worlds, args.solver, *state_at(task, qpos, horizon // 2), args.steps)

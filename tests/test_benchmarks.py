@@ -125,7 +125,8 @@ def test_the_loop_overhead_refuses_a_single_iteration(capsys):
 def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(tmp_path):
     # On this CPU MuJoCo Warp runs its CPU kernels uncaptured.
     arguments = ["--rollout-batch", "2", "--horizon", "1", "--worlds", "2", "--steps", "1", "--repeats", "1",
-                 "--solver", "task", "--graph-cache-max", "64", "--out", str(tmp_path)]
+                 "--solver", "task", "--graph-cache-max", "64", "--trace", str(tmp_path / "trace"), "--top", "3",
+                 "--out", str(tmp_path)]
     result = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", *arguments], cwd=REPO,
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
@@ -135,6 +136,10 @@ def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(t
     # Without CUDA every call of a MuJoCo Warp function runs its body: the count is the engine's calls.
     bodies = {row["function"]: row["bodies_run"] for row in rollout["graph_captures"] if row["bodies_run"]}
     assert bodies == rollout["calls_per_rollout"] == {"_step_shim": 2 * 5, "_forward_shim": 3}, bodies
+    # The traced rollout's host functions include the engine's call, and its validation of the starts.
+    trace = rollout["trace"]
+    assert trace["wall_s"] > 0 and len(trace["python"]) == 3 and trace["device"] == [] and trace["device_busy_s"] == 0
+    assert any("__call__" in row["name"] for row in trace["python"]), trace["python"]
     assert rollout["with_graph_cache_max"]["graph_cache_max"] == 64 and rollout["with_graph_cache_max"]["engine_s"] > 0
     along = document["along_the_horizon"]
     assert [row["control_step"] for row in along["rows"]] == [1] and along["physics_of_a_rollout_s"] > 0

@@ -94,15 +94,16 @@ def rotation_from_euler_xyz(angles: Array) -> Array:
 
 
 def euler_xyz(rotation: Array) -> Array:
-    """XYZ Euler angles (3,) of a rotation matrix (3, 3), the branch with cos(phi_2) >= 0."""
+    """XYZ Euler angles (..., 3) of rotation matrices (..., 3, 3), the branch with cos(phi_2) >= 0."""
     r = rotation
     xp = namespace(rotation)
-    return xp.array(
+    return xp.stack(
         [
-            xp.arctan2(-r[1, 2], r[2, 2]),
-            xp.arctan2(r[0, 2], xp.hypot(r[0, 0], r[0, 1])),
-            xp.arctan2(-r[0, 1], r[0, 0]),
-        ]
+            xp.arctan2(-r[..., 1, 2], r[..., 2, 2]),
+            xp.arctan2(r[..., 0, 2], xp.hypot(r[..., 0, 0], r[..., 0, 1])),
+            xp.arctan2(-r[..., 0, 1], r[..., 0, 0]),
+        ],
+        axis=-1,
     )
 
 

@@ -282,10 +282,13 @@ class PegInHole(Task):
 
     @override
     def validate_initial_qpos(self, qpos: np.ndarray) -> None:
-        """Raise ValueError naming the first problem found in start configurations (..., nq).
+        """Raise ValueError naming a problem found in start configurations (..., nq).
 
-        The problems: a joint outside its range, the peg penetrating a wall or the table, or the
-        tip outside the workspace box (`workspace_low`, `workspace_high`, `workspace_max_angle`).
+        The problems, checked in this order over all configurations: a joint outside its range,
+        the peg penetrating a wall or the table, the tip outside the workspace box
+        (`workspace_low`, `workspace_high`, `workspace_max_angle`). Each distinct configuration is
+        checked once, so a batch of copies of one start (as the trainer rolls out) costs one
+        forward of the kinematics and collision; the error names a row where the problem occurs.
         """
         qpos = np.asarray(qpos, dtype=float)
         nq = self.model.nq
@@ -294,46 +297,63 @@ class PegInHole(Task):
         flat = qpos.reshape(-1, nq)
         if not np.all(np.isfinite(flat)):
             raise ValueError("initial qpos must be finite")
+        distinct, first_rows = np.unique(flat, axis=0, return_index=True)
+        in_row_order = np.argsort(first_rows)
+        distinct, first_rows = distinct[in_row_order], first_rows[in_row_order]  # (M, nq), (M,)
         low, high = self._joint_range.T
+        outside = (distinct < low) | (distinct > high)  # (M, nq)
+        if outside.any():
+            index = np.flatnonzero(outside.any(axis=1))[0]
+            j = np.flatnonzero(outside[index])[0]
+            raise ValueError(
+                f"initial qpos #{first_rows[index]}: joint{j + 1} = {distinct[index, j]:.4f} rad is "
+                f"outside its range [{low[j]:.4f}, {high[j]:.4f}]"
+            )
+        tip_positions, tip_rotations = self._tips_in_free_space(distinct, first_rows)
+        self._check_workspace(tip_positions, tip_rotations, first_rows)
+
+    def _tips_in_free_space(self, distinct: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tip site's positions (M, 3) and rotations (M, 3, 3) at configurations (M, nq).
+
+        Raises ValueError if the peg penetrates a wall or the table at one (`rows`: their row numbers).
+        """
         data = mujoco.MjData(self.model)
-        for index, q in enumerate(flat):
-            where = f"initial qpos #{index}"
-            outside = np.flatnonzero((q < low) | (q > high))
-            if outside.size:
-                j = outside[0]
-                raise ValueError(
-                    f"{where}: joint{j + 1} = {q[j]:.4f} rad is outside its range "
-                    f"[{low[j]:.4f}, {high[j]:.4f}]"
-                )
+        positions = np.empty((len(distinct), 3))
+        rotations = np.empty((len(distinct), 3, 3))
+        for index, q in enumerate(distinct):
             data.qpos[:] = q
             mujoco.mj_fwdPosition(self.model, data)
-            for contact in data.contact[: data.ncon]:
-                if contact.dist < 0.0:
-                    names = [self.model.geom(g).name for g in contact.geom]
-                    raise ValueError(
-                        f"{where}: the peg penetrates {names[1 - names.index('peg')]} by "
-                        f"{-contact.dist * 1e3:.2f} mm; start it in free space"
-                    )
-            self._check_workspace(where, data)
+            depths = -data.contact.dist[: data.ncon]  # (ncon,)
+            if np.any(depths > 0.0):
+                deepest = int(np.argmax(depths))
+                names = [self.model.geom(g).name for g in data.contact.geom[deepest]]
+                raise ValueError(
+                    f"initial qpos #{rows[index]}: the peg penetrates {names[1 - names.index('peg')]} by "
+                    f"{depths[deepest] * 1e3:.2f} mm; start it in free space"
+                )
+            positions[index] = data.site_xpos[self.site_id]
+            rotations[index] = data.site_xmat[self.site_id].reshape(3, 3)
+        return positions, rotations
 
-    def _check_workspace(self, where: str, data: mujoco.MjData) -> None:
-        position = (data.site_xpos[self.site_id] - self.goal.position) @ self.goal.rotation
-        angles = np.asarray(
-            operational_space.euler_xyz(
-                self.goal.rotation.T @ data.site_xmat[self.site_id].reshape(3, 3)
-            )
-        )
+    def _check_workspace(self, tip_positions: np.ndarray, tip_rotations: np.ndarray, rows: np.ndarray) -> None:
+        """Raise ValueError if a tip (positions (M, 3), rotations (M, 3, 3)) is outside the workspace box."""
+        positions = (tip_positions - self.goal.position) @ self.goal.rotation  # (M, 3), goal frame
+        angles = operational_space.euler_xyz(self.goal.rotation.T @ tip_rotations)  # (M, 3)
         low, high = np.asarray(self.workspace_low), np.asarray(self.workspace_high)
-        if np.any(position < low) or np.any(position > high):
+        outside = np.any((positions < low) | (positions > high), axis=1)
+        if outside.any():
+            index = np.flatnonzero(outside)[0]
             raise ValueError(
-                f"{where}: the peg tip at {np.round(position, 4).tolist()} m (goal frame) is "
-                f"outside the workspace box {list(self.workspace_low)} .. "
+                f"initial qpos #{rows[index]}: the peg tip at {np.round(positions[index], 4).tolist()} m "
+                f"(goal frame) is outside the workspace box {list(self.workspace_low)} .. "
                 f"{list(self.workspace_high)}"
             )
-        if np.any(np.abs(angles) > self.workspace_max_angle):
+        tilted = np.any(np.abs(angles) > self.workspace_max_angle, axis=1)
+        if tilted.any():
+            index = np.flatnonzero(tilted)[0]
             raise ValueError(
-                f"{where}: the peg's XYZ Euler angles {np.round(angles, 3).tolist()} rad exceed "
-                f"+-{self.workspace_max_angle:.4f} rad from pointing down"
+                f"initial qpos #{rows[index]}: the peg's XYZ Euler angles {np.round(angles[index], 3).tolist()} "
+                f"rad exceed +-{self.workspace_max_angle:.4f} rad from pointing down"
             )
 
     def solve_ik(self, tip_position: Array, *, start: Array | None = None) -> np.ndarray:

@@ -366,6 +366,26 @@ def test_bad_initial_states_raise(task):
             task.validate_initial_qpos(qpos)
 
 
+def test_start_validation_checks_each_distinct_start_once_and_names_its_row(task, monkeypatch):
+    # The trainer rolls out copies of one start: validating them costs one kinematics and
+    # collision pass, not one per rollout (it once took 7.5 s of a 10 s rollout of 32768 on a GPU).
+    good = task.initial_qpos()
+    other = task.sample_initial_qpos(np.random.default_rng(3), 1)[0]
+    forwards = []
+    original = mujoco.mj_fwdPosition
+    monkeypatch.setattr(mujoco, "mj_fwdPosition", lambda m, d: (forwards.append(1), original(m, d)))
+    task.validate_initial_qpos(np.stack([good] * 500 + [other] * 500 + [good]))
+    assert len(forwards) == 2
+    penetrating = good.copy()
+    penetrating[1] += 0.25  # into the table
+    tilted = good.copy()
+    tilted[6] += 1.0
+    with pytest.raises(ValueError, match="#3: the peg penetrates table"):
+        task.validate_initial_qpos(np.stack([good, tilted, good, penetrating, penetrating]))
+    with pytest.raises(ValueError, match="#1: the peg's XYZ Euler angles"):
+        task.validate_initial_qpos(np.stack([good, tilted, good, tilted]).reshape(2, 2, -1))
+
+
 def test_sampled_initial_states_are_valid_and_deterministic(task):
     qpos = task.sample_initial_qpos(np.random.default_rng(7), 8)
     assert qpos.shape == (8, 7)
