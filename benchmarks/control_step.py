@@ -7,15 +7,15 @@
 An engine alternates physics with `rollout.step.batched_control_step`: the task's observation,
 the policy, the passivity layer (observer, tank and gate), the controls, the reward terms and the
 step's record. On a GPU, a large share of the Warp engine's rollout is spent between its physics
-calls (`benchmarks.warp_physics`), and a `jax.profiler` trace of that engine fails on the GPU
-(BENCHMARKS.md); this benchmark runs the control step without physics, so it can be timed and
-traced on any device. For each `--batch`: `--horizon` control steps (the task's by default) in
-one jitted scan, and the rollouts' summary, as an engine compiles them; the policies are the
-throughput benchmark's set (the initial search distribution's samples and learned policies); the
-readings are those of start states of the task's distribution with random joint velocities
-(MuJoCo C, float32 on the device), moved at every step so that nothing is hoisted out of the
-loop. The gate's fallback runs at every step (`skip_unneeded_fallback=False`), as the Warp
-engine runs it, or with `--skip-unneeded-fallback` behind a branch as the native engine does.
+calls (`benchmarks.warp_physics`, whose `--trace` traces the whole rollout); this benchmark
+runs the control step without physics, so it can be timed and traced alone on any device. For
+each `--batch`: `--horizon` control steps (the task's by default) in one jitted scan, and the
+rollouts' summary, as an engine compiles them; the policies are the throughput benchmark's set
+(the initial search distribution's samples and learned policies); the readings are those of
+start states of the task's distribution with random joint velocities (MuJoCo C, float32 on the
+device), moved at every step so that nothing is hoisted out of the loop. The gate's fallback
+runs at every step (`skip_unneeded_fallback=False`), as the Warp engine runs it, or with
+`--skip-unneeded-fallback` behind a branch as the native engine does.
 
 Prints and writes `control_step.json` (with the device and versions) and `control_step.md` to
 `--out`: seconds per control step (median of `--repeats` after the compiling call), and with
