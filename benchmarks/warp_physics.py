@@ -111,7 +111,9 @@ def rollout_against_physics(task: Task, batch: int, horizon: int, repeats: int,
     physics_steps = batch * horizon * task.timing.num_substeps
     row = {"batch": batch, "horizon": horizon, "engine_s": engine_s, "engine_first_call_s": engine_times["first_s"],
            "physics_only_s": physics_s, "physics_only_first_call_s": physics_times["first_s"],
-           "control_step_share": (engine_s - physics_s) / engine_s,
+           # (all the call does besides the physics from rest: control steps, the program around
+           # the physics, the engine's checks of its inputs, the physics the policies add)
+           "outside_physics_share": (engine_s - physics_s) / engine_s,
            "engine_physics_steps_per_second": physics_steps / engine_s,
            # (the final state's physics runs too, and is dropped: `WarpRollout`)
            "calls_per_rollout": {"_step_shim": (horizon + 1) * task.timing.num_substeps, "_forward_shim": horizon + 2},
@@ -334,10 +336,11 @@ def markdown(document: dict) -> str:
     """The tables of `document`."""
     rollout = document["rollout"]
     lines = [f"Device: {document['device']}; task {document['task']}", "",
-             "| rollout of | engine [s] | physics alone [s] | control step's share | engine physics steps/s |",
+             "| rollout of | engine [s] | physics alone [s] | share outside the physics alone | "
+             "engine physics steps/s |",
              "|---|---|---|---|---|",
              f"| {rollout['batch']} x {rollout['horizon']} control steps | {rollout['engine_s']:.3f} | "
-             f"{rollout['physics_only_s']:.3f} | {rollout['control_step_share']:.0%} | "
+             f"{rollout['physics_only_s']:.3f} | {rollout['outside_physics_share']:.0%} | "
              f"{rollout['engine_physics_steps_per_second']:.3g} |", ""]
     captures = [row for row in rollout["graph_captures"] if row["bodies_run"]]
     if captures:
