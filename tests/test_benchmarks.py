@@ -175,3 +175,55 @@ def test_the_control_step_is_timed_alone_and_its_trace_lists_its_operations(tmp_
     with pytest.raises(SystemExit):
         control_step.main(["--batch", "0"])
     assert "must be an integer >= 1, got 0" in capsys.readouterr().err
+
+
+def test_the_step_dispatch_times_each_design_and_counts_the_steps_equations(tmp_path, capsys):
+    from benchmarks import step_dispatch
+
+    step_dispatch.main(["--num-rollouts", "2", "--horizon", "2", "--repeats", "1", "--out", str(tmp_path)])
+    document = json.loads((tmp_path / "step_dispatch.json").read_text())
+    assert document["control_steps"] == 3 and "device" in document["machine"]
+    rows, size = document["packed_inputs_shape"]
+    assert rows == 2 and size > 0
+    assert set(document["compiled_rollout_us_per_step"]) == set(step_dispatch.CALLBACKS)
+    twin, step = document["numpy_twin"], document["compiled_step"]
+    timings = [document["engine_us_per_step"], document["dispatch_us_per_call"],
+               *document["compiled_rollout_us_per_step"].values(), *twin["numpy_us_per_operation"].values(),
+               *twin["estimate_us_per_step"].values(),
+               *(step[path][key] for path in step_dispatch.TANK_LEVELS
+                 for key in ("in_a_loop_us_per_call", "in_a_scan_us_per_step"))]
+    assert all(np.isfinite(us) and us > 0 for us in timings), timings
+    count = twin["equations"]
+    assert count["common_path_arithmetic"] < count["common_path"] < count["with_fallback"]
+    assert count["common_path_arithmetic"] < count["with_fallback_arithmetic"] < count["with_fallback"]
+    assert sum(twin["common_path_by_primitive"].values()) == sum(twin["common_path_by_cost_kind"].values()) \
+        == count["common_path"]
+    assert {"dot_general", "select_n", "reduce_sum"} <= set(twin["common_path_by_primitive"])
+    assert twin["estimate_us_per_step"]["arithmetic"] < twin["estimate_us_per_step"]["every_equation"]
+    # A full tank sent every step timed down the common path, an empty one through the fallback.
+    for key in ("loop_calls_whose_gate_acted", "scan_steps_whose_gate_acted"):
+        assert step["common_path"][key] == 0 and step["fallback_every_step"][key] == step["calls"], step
+    assert "| (a) NumPy twin, ESTIMATE: arithmetic |" in (tmp_path / "step_dispatch.md").read_text()
+    with pytest.raises(SystemExit):
+        step_dispatch.main(["--num-rollouts", "0"])
+    assert "must be an integer >= 1, got 0" in capsys.readouterr().err
+
+
+def test_the_step_dispatch_counts_a_conds_branches_apart_and_looks_into_nested_programs():
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks.step_dispatch import BATCHED_MATMUL, cost_kind, equations
+
+    def program(x):
+        inner = jax.jit(lambda y: jnp.sin(y) * 2.0 + 3.0)
+        return jax.lax.cond(jnp.sum(x) > 0, lambda: x + 1.0, lambda: inner(x))
+
+    jaxpr = jax.make_jaxpr(program)(jnp.ones(3)).jaxpr
+    names = {fallback: [eq.primitive.name for eq in equations(jaxpr, with_fallback=fallback)]
+             for fallback in (False, True)}
+    assert names[False] == ["reduce_sum", "gt", "convert_element_type", "add"], names
+    assert names[True] == ["reduce_sum", "gt", "convert_element_type", "sin", "mul", "add"], names
+    products = jax.make_jaxpr(lambda a, b: (a[0] @ b[0], a @ b))(jnp.ones((4, 2, 2)), jnp.ones((4, 2, 2))).jaxpr
+    assert [cost_kind(eq) for eq in equations(products, with_fallback=False) if eq.primitive.name == "dot_general"] \
+        == ["np.matmul", BATCHED_MATMUL]
