@@ -1,19 +1,23 @@
-"""The native engine's per-step dispatch against the two designs without it, on this CPU.
+"""The native loop's per-step dispatch against the two designs without it, on this CPU.
 
     python -m benchmarks.step_dispatch --out results/step_dispatch
     python -m benchmarks.step_dispatch --horizon 3 --repeats 1     # a smoke test
 
-The native engine (`rollout.native_engine.NativeRollout`) calls one jitted control step per
-control step from a Python loop. An issue asks for a CPU engine without that dispatch: (a) a
-NumPy twin of the step over the batch, or (b) one compiled call per rollout that reaches the
-physics through a host callback. For `--task` at `--num-rollouts` rollouts, this measures:
+The native loop (`rollout.native_engine.NativeLoopRollout`, `backend=native_loop`) calls one
+jitted control step per control step from a Python loop. An issue asked for a CPU engine without
+that dispatch: (a) a NumPy twin of the step over the batch, or (b) one compiled call per rollout
+that reaches the physics from inside the program. The native engine (`backend=native`) is (b),
+built with an XLA FFI kernel in C++ (`rollout.native_kernel`). For `--task` at `--num-rollouts`
+rollouts, this measures:
 
-- the engine: its whole rollout (physics, packing, dispatch, step; its call over horizon + 1),
-  with the throughput benchmark's policies from the task's start; and the bare dispatch round
-  trip, a trivial jitted function called as often on a NumPy array of the engine's packed
-  inputs' size, its result read back: what design (b) would save per step;
-- design (b): a jitted `lax.scan` of as many steps whose body calls a host function (a trivial
-  NumPy operation, no physics) through `jax.pure_callback` and `io_callback(ordered=True)`;
+- both engines: their whole rollout (the loop's physics, packing, dispatch and step; the
+  compiled program's physics, readings and step), over horizon + 1 control steps, with the
+  throughput benchmark's policies from the task's start; and the bare dispatch round trip, a
+  trivial jitted function called as often on a NumPy array of the loop's packed inputs' size,
+  its result read back: what design (b) saves per step;
+- design (b) through Python instead of the kernel: a jitted `lax.scan` of as many steps whose
+  body calls a host function (a trivial NumPy operation, no physics) through
+  `jax.pure_callback` and `io_callback(ordered=True)`;
 - design (a): the primitive equations of the control step's jaxpr (`batched_control_step` with
   `skip_unneeded_fallback=True`, as the engine runs it), on the common path (each `cond` by its
   smaller branch, which skips the gate's fallback) and with the fallback (the larger). The
@@ -43,6 +47,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from jax import lax
 from jax.experimental import io_callback
@@ -52,6 +57,7 @@ from benchmarks.control_step import DRIFT, start_readings
 from benchmarks.throughput import LEARNED, policy_set, positive_integer
 from benchmarks.training_runs import machine, timed, write_outputs
 from imogic_jax.rollout import make_rollout
+from imogic_jax.rollout.readings import FIELDS
 from imogic_jax.rollout.step import DEFAULT_LAYER, batched_control_step, initial_tank
 from imogic_jax.runtime import configure_runtime
 from imogic_jax.tasks import TASK_NAMES, Task, make_task
@@ -83,13 +89,18 @@ def us_per_step(seconds: float, steps: int) -> float:
     return 1e6 * seconds / steps
 
 
-def engine_rollout(task: Task, params, num_rollouts: int, horizon: int, repeats: int) -> tuple[float, int]:
-    """The native engine's rollout: microseconds per control step, and its packed inputs' size per row."""
-    rollout = make_rollout(task, backend="native", num_rollouts=num_rollouts, horizon=horizon,
+def engine_rollout(task: Task, backend: str, params, num_rollouts: int, horizon: int, repeats: int) -> float:
+    """A native engine's whole rollout (`backend` native or native_loop): microseconds per control step."""
+    rollout = make_rollout(task, backend=backend, num_rollouts=num_rollouts, horizon=horizon,
                            group_size=num_rollouts)
     starts = np.tile(task.initial_qpos(), (num_rollouts, 1))
-    seconds = timed(lambda: rollout(params, starts), repeats)["median_s"]
-    return us_per_step(seconds, horizon + 1), rollout.engine._inputs.size
+    return us_per_step(timed(lambda: rollout(params, starts), repeats)["median_s"], horizon + 1)
+
+
+def packed_inputs_size(task: Task) -> int:
+    """Values per simulation of the fields the native engines read at every control step."""
+    data = mujoco.MjData(task.model)
+    return sum(np.size(getattr(data, name)) for name in FIELDS) + 1  # and whether it is alive
 
 
 def dispatch_round_trip(shape: tuple[int, int], steps: int, repeats: int) -> float:
@@ -231,8 +242,10 @@ def compiled_step_times(step: Callable, arguments: tuple, repeats: int) -> dict[
 def markdown(document: dict) -> str:
     twin, step = document["numpy_twin"], document["compiled_step"]
     count = twin["equations"]
-    rows = [("the engine: Python loop over its compiled step", document["engine_us_per_step"],
+    rows = [("the native loop (`native_loop`): Python loop over its compiled step", document["engine_us_per_step"],
              f"physics of {document['num_rollouts']} rollouts, packing, dispatch, the step"),
+            ("(b) built: the native engine (`native`), one compiled program per rollout",
+             document["compiled_engine_us_per_step"], "physics through its FFI kernel, readings, the step"),
             ("one dispatch round trip (trivial jitted function)", document["dispatch_us_per_call"],
              f"a NumPy {tuple(document['packed_inputs_shape'])} float32 array in, its result read back"),
             *((f"(b) one compiled call per rollout: {name}", us, "a scan step and its host call, no physics")
@@ -273,9 +286,13 @@ def main(argv: list[str] | None = None) -> None:
                           policy_set(task, args.num_rollouts, LEARNED.get(task.name)))
     document: dict[str, Any] = {"task": task.name, "num_rollouts": args.num_rollouts, "control_steps": steps,
                                 "repeats": args.repeats, "machine": machine()}
-    document["engine_us_per_step"], size = engine_rollout(task, params, args.num_rollouts, horizon, args.repeats)
-    shape = document["packed_inputs_shape"] = (args.num_rollouts, size)
-    print(f"the engine: {document['engine_us_per_step']:.1f} us per control step", flush=True)
+    document["engine_us_per_step"] = engine_rollout(task, "native_loop", params, args.num_rollouts, horizon,
+                                                    args.repeats)
+    print(f"the native loop: {document['engine_us_per_step']:.1f} us per control step", flush=True)
+    document["compiled_engine_us_per_step"] = engine_rollout(task, "native", params, args.num_rollouts, horizon,
+                                                             args.repeats)
+    print(f"the native engine: {document['compiled_engine_us_per_step']:.1f} us per control step", flush=True)
+    shape = document["packed_inputs_shape"] = (args.num_rollouts, packed_inputs_size(task))
     document["dispatch_us_per_call"] = dispatch_round_trip(shape, steps, args.repeats)
     print(f"a dispatch round trip on {shape}: {document['dispatch_us_per_call']:.1f} us", flush=True)
     document["compiled_rollout_us_per_step"] = {}

@@ -99,7 +99,7 @@ def _aval(leaf: Any) -> tuple:
 
 
 def cached_program(function: Callable, *, name: str, closure: bytes = b"",
-                   donate_argnums: int | tuple[int, ...] = ()) -> Callable:
+                   donate_argnums: int | tuple[int, ...] = (), custom_calls: tuple[str, ...] = ()) -> Callable:
     """`jax.jit(function)` with its traced program kept between processes (module docstring).
 
     The result is a `jax.jit` function: when JAX traces it for a new argument signature, it
@@ -114,6 +114,8 @@ def cached_program(function: Callable, *, name: str, closure: bytes = b"",
         closure: bytes that fingerprint whatever else `function` closes over (`fingerprint`),
             e.g. the task and settings an engine's step is built from.
         donate_argnums: as `jax.jit`'s.
+        custom_calls: the FFI targets the program calls (`jax.export` refuses others); the
+            process that loads it must have registered them.
     """
     if not enabled():
         return jax.jit(function, donate_argnums=donate_argnums)
@@ -126,7 +128,7 @@ def cached_program(function: Callable, *, name: str, closure: bytes = b"",
             try:
                 exported, out_tree = _read(path)
             except Exception:  # noqa: BLE001 (absent, or a file that does not load: made anew)
-                exported, out_tree = _export(function, leaves, in_tree, path)
+                exported, out_tree = _export(function, leaves, in_tree, path, custom_calls)
         except Exception as error:  # noqa: BLE001 (a cache: any failure falls back to tracing)
             warnings.warn(f"{name}: traced in this process, not kept on disk ({type(error).__name__}: {error})",
                           stacklevel=2)
@@ -158,7 +160,8 @@ def class_fingerprint(cls: type) -> bytes:
     return digest.digest()
 
 
-def _export(function: Callable, leaves: list, in_tree: Any, path: Path) -> tuple[Any, Any]:
+def _export(function: Callable, leaves: list, in_tree: Any, path: Path,
+            custom_calls: tuple[str, ...]) -> tuple[Any, Any]:
     box: dict[str, Any] = {}
 
     def flat(*flat_leaves):
@@ -166,7 +169,8 @@ def _export(function: Callable, leaves: list, in_tree: Any, path: Path) -> tuple
         return out_leaves
 
     shapes = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, weak_type=jax.typeof(leaf).weak_type) for leaf in leaves]
-    exported = jax.export.export(jax.jit(flat))(*shapes)
+    allowed = [jax.export.DisabledSafetyCheck.custom_call(target) for target in custom_calls]
+    exported = jax.export.export(jax.jit(flat), disabled_checks=allowed)(*shapes)
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as file:  # whole files only
         pickle.dump((bytes(exported.serialize()), box["out_tree"]), file)

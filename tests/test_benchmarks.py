@@ -20,10 +20,10 @@ def test_the_quick_run_measures_every_engine_and_baseline_and_writes_its_outputs
     document = json.loads((tmp_path / "throughput.json").read_text())
     assert document["quick"] and document["cpu_count"] >= 1 and "jax" in document["versions"]
     rows = {row["engine"]: row for row in document["rows"]}
-    assert set(rows) == {"native", "mjx", "warp", "mj_step", "batch"}
+    assert set(rows) == {"native", "native_loop", "mjx", "warp", "mj_step", "batch"}
     for row in rows.values():
         assert row["skipped"] is None and row["physics_steps_per_second"] > 0 and row["peak_host_mb"] > 0
-    for engine in ("mjx", "warp"):  # against the native engine, same policies
+    for engine in ("native_loop", "mjx", "warp"):  # against the native engine, same policies
         assert 0.0 <= rows[engine]["success_agreement"] <= 1.0
     table = (tmp_path / "throughput.md").read_text()
     assert "| block_task2 | batch | task | none | 4 |" in table and "1.00x" in table
@@ -187,7 +187,8 @@ def test_the_step_dispatch_times_each_design_and_counts_the_steps_equations(tmp_
     assert rows == 2 and size > 0
     assert set(document["compiled_rollout_us_per_step"]) == set(step_dispatch.CALLBACKS)
     twin, step = document["numpy_twin"], document["compiled_step"]
-    timings = [document["engine_us_per_step"], document["dispatch_us_per_call"],
+    timings = [document["engine_us_per_step"], document["compiled_engine_us_per_step"],
+               document["dispatch_us_per_call"],
                *document["compiled_rollout_us_per_step"].values(), *twin["numpy_us_per_operation"].values(),
                *twin["estimate_us_per_step"].values(),
                *(step[path][key] for path in step_dispatch.TANK_LEVELS

@@ -1,2 +1,3 @@
-# Native MuJoCo (mujoco.batch.Batch on a C thread pool): the fastest on a CPU at N_s = 15.
+# Native MuJoCo, each rollout one compiled program (the physics through a C++ kernel built on first
+# use, on MuJoCo's thread pool): the fastest engine on a CPU.
 name: native

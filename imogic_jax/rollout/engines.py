@@ -16,7 +16,7 @@ from imogic_jax.tasks.base import Task
 
 
 class Engine(Protocol):
-    """What `MjxRollout`, `NativeRollout` and `WarpRollout` are to `RolloutFn`."""
+    """What `MjxRollout`, `NativeRollout`, `NativeLoopRollout` and `WarpRollout` are to `RolloutFn`."""
 
     num_rollouts: int
 
@@ -75,7 +75,8 @@ def check_initial_qpos(task: Task, initial_qpos, *, num: int, axis: str) -> np.n
 class RolloutFn:
     """A built rollout, `(params, initial_qpos) -> Rollouts`.
 
-    It checks its inputs, then runs its engine (`MjxRollout`, `NativeRollout` or `WarpRollout`) on them.
+    It checks its inputs, then runs its engine (`MjxRollout`, `NativeRollout`, `NativeLoopRollout` or
+    `WarpRollout`) on them.
     """
 
     def __init__(self, task: Task, engine: Engine, num_rollouts: int | None = None, group_size: int = 1):
@@ -120,27 +121,31 @@ def make_rollout(
     (num_rollouts, D, D), (num_rollouts, K, D, D), (num_rollouts, K, D), (num_rollouts, K))
     and `initial_qpos` (num_rollouts, nq) to `Rollouts` with leading axis num_rollouts. Every
     rollout starts at rest (qvel = 0) at its initial_qpos and runs `horizon` control steps of
-    the task's timing. Engines keep their compiled functions (and the native engine its
-    `mujoco.batch.Batch`), and calls with the same configuration return the same cached
-    function, so a training loop compiles once per K.
+    the task's timing. Engines keep their compiled functions (and the native engines their
+    MuJoCo batch), and calls with the same configuration return the same cached function, so a
+    training loop compiles once per K.
 
     Args:
       task: the task (hashed by identity).
-      backend: "mjx" (jitted MJX, float32 by default, CPU or accelerator), "native" (MuJoCo C
-        on a `mujoco.batch.Batch`, float64 physics, CPU), "warp" (MJX with MuJoCo Warp's physics,
-        float32, a CUDA device; needs warp-lang) or "auto" (see `resolve_backend`).
+      backend: "mjx" (jitted MJX, float32 by default, CPU or accelerator), "native" (MuJoCo C,
+        float64 physics, CPU: each rollout one compiled program, the physics through a C++
+        kernel built on first use), "native_loop" (the same physics on a `mujoco.batch.Batch`,
+        a jitted call per control step; needs no compiler), "warp" (MJX with MuJoCo Warp's
+        physics, float32, a CUDA device; needs warp-lang) or "auto" (see `resolve_backend`).
       num_rollouts: B, the batch size.
       decimation: keep every `decimation`-th state of the qpos, s and sd trajectories.
       horizon: number of control steps T; by default `task.timing.horizon`.
       layer: the passivity layer (`Layer.from_mode`): the gate on by default; `Layer(gate=False)`
         applies the policy's wrench unchanged (the paper's controller) and records its energy.
       group_size: rollouts per search (dividing num_rollouts; None: the whole batch). The native
-        engine computes each group with the same compiled step, so a search's rollouts are the
+        engines compute each group with the same compiled step, so a search's rollouts are the
         same bits whatever the number of searches in the batch; MJX and Warp vmap the batch
         whole (on a GPU a loop over searches would cost their throughput) and ignore it.
       sharding: "auto", "always" or "never" (`imogic_jax.rollout.devices`): whether the batch is
-        split over this process's devices, whole groups to each on the native engine and single
+        split over this process's devices, whole groups to each on the native loop and single
         rollouts on MJX and Warp, padded with copies of the first group (or rollout) to divide.
+        The native engine does not split its batch ("always" is refused; MuJoCo's thread pool
+        runs its physics on every core).
     """
     num_rollouts = _positive_int("num_rollouts", num_rollouts)
     group_size = num_rollouts if group_size is None else _positive_int("group_size", group_size)
@@ -161,9 +166,19 @@ def make_rollout(
 @functools.lru_cache(maxsize=32)
 def _build(task: Task, backend: str, num_rollouts: int, decimation: int, horizon: int, layer: Layer,
            group_size: int, sharding: str):
-    # The unit split over devices: a search's group on the native engine (its numbers then do
-    # not depend on the device count), a single rollout on MJX and Warp.
-    unit = group_size if backend == "native" else 1
+    if backend == "native":  # one program per rollout, its physics on MuJoCo's thread pool
+        if sharding == "always":
+            raise ValueError("backend=native runs each rollout as one program, its physics on MuJoCo's thread pool "
+                             "over every core, and does not split it over devices; sharding=always is allowed with "
+                             "backend=native_loop, mjx or warp")
+        from imogic_jax.rollout.native_compiled_engine import NativeRollout
+
+        native = NativeRollout(task, num_rollouts=num_rollouts, horizon=horizon, decimation=decimation, layer=layer,
+                               group_size=group_size)
+        return RolloutFn(task, native, num_rollouts, group_size)
+    # The unit split over devices: a search's group on the native loop (its numbers then do not
+    # depend on the device count), a single rollout on MJX and Warp.
+    unit = group_size if backend == "native_loop" else 1
     mesh = batch_mesh(num_rollouts // unit, f"the {backend} engine's {'groups of ' if unit > 1 else ''}rollouts",
                       sharding)
     padded = padded_size(num_rollouts // unit, mesh) * unit
@@ -180,9 +195,9 @@ def _build(task: Task, backend: str, num_rollouts: int, decimation: int, horizon
 
         engine = WarpRollout(task, **common)
     else:
-        from imogic_jax.rollout.native_engine import NativeRollout
+        from imogic_jax.rollout.native_engine import NativeLoopRollout
 
-        engine = NativeRollout(task, **common, group_size=group_size)
+        engine = NativeLoopRollout(task, **common, group_size=group_size)
     return RolloutFn(task, engine, num_rollouts, unit)
 
 

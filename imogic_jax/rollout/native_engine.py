@@ -1,4 +1,8 @@
-"""The native engine: MuJoCo's C physics on a long-lived `mujoco.batch.Batch`.
+"""The native loop (`backend=native_loop`): MuJoCo's C physics, a jitted call per control step.
+
+The physics runs on a long-lived `mujoco.batch.Batch`. This module also holds what the loop
+shares with the native engine (`native_compiled_engine`, `backend=native`), which runs the same
+steps as one compiled program, without Python between them.
 
 Per control step: copy MuJoCo's fields of every simulation into one packed array (`packing`),
 evaluate the readings (`readings.FieldReader`) and the shared control step on the whole batch in
@@ -27,6 +31,7 @@ counters rise stops stepping").
 
 import functools
 import os
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -34,16 +39,39 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from imogic_jax import program_cache
+from imogic_jax import passivity, program_cache
+from imogic_jax.arrays import Array
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.devices import jit_split
 from imogic_jax.rollout.packing import Packing
 from imogic_jax.rollout.readings import FIELDS, FieldReader
 from imogic_jax.rollout.step import Layer, batched_control_step, initial_tank
 from imogic_jax.rollout.summary import Rollouts, summarize_records
-from imogic_jax.tasks.base import Task
+from imogic_jax.tasks.base import Readings, Task
 
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL
+
+
+def first_carry(task: Task, readings: Readings) -> tuple[Array, passivity.Tank]:
+    """What the first control step is passed: a previous wrench (any value at t = 0) and a tank."""
+    rows = readings.qpos.shape[0]
+    return jnp.zeros((rows, task.dim), readings.qpos.dtype), jax.vmap(functools.partial(initial_tank, task))(readings)
+
+
+def guarded_step(task: Task, layer: Layer, horizon: int) -> Callable:
+    """`batched_control_step` of simulations that MuJoCo may have stopped (module docstring).
+
+    The returned `step(params, readings, alive, wrench, tank, t)` marks the records of the
+    simulations not `alive` unhealthy and gives them zero controls (they are no longer stepped).
+    """
+
+    def step(params, readings, alive, wrench, tank, t):
+        ctrl, wrench, tank, record = batched_control_step(task, layer, params, readings, wrench, tank, t == 0,
+                                                          t == horizon)
+        record = record._replace(healthy=record.healthy & alive)
+        return jnp.where(alive[:, None], ctrl, 0.0), wrench, tank, record
+
+    return step
 
 
 def by_group(function, batched, group_size: int):
@@ -59,7 +87,7 @@ def by_group(function, batched, group_size: int):
     return jax.tree.map(lambda leaf: leaf.reshape(num_rows, *leaf.shape[2:]), jax.lax.map(function, grouped))
 
 
-class NativeRollout:
+class NativeLoopRollout:
     """Rollouts of `task` for a fixed batch size on `mujoco.batch`; call with validated inputs.
 
     `group_size` (rollouts per search, dividing the batch): the control step runs group by group
@@ -90,7 +118,7 @@ class NativeRollout:
         self._ctrl = self._batch.bind("ctrl")
         dtype = jnp.zeros(()).dtype  # JAX's default float
         read = FieldReader(task.model, task.site_id, task.body_id)
-        batched_step = functools.partial(batched_control_step, task, layer)
+        guarded = guarded_step(task, layer, horizon)
         # The packed layouts, from the shapes of one call: what enters from MuJoCo (its fields
         # and which simulations still run), what a step carries to the next, and its record.
         inputs = {"fields": {name: jax.ShapeDtypeStruct(field.shape, dtype) for name, field in self._fields.items()},
@@ -101,22 +129,18 @@ class NativeRollout:
             unpacked = self._inputs.unpack(packed_inputs)
             return read(unpacked["fields"], jnp), unpacked["alive"]
 
-        def first_carry(packed_inputs):
-            # What a step carries to the next: the previous wrench (any value at t = 0) and the tank.
-            readings, _ = readings_of(packed_inputs)
-            rows = packed_inputs.shape[0]
-            return jnp.zeros((rows, task.dim), dtype), jax.vmap(functools.partial(initial_tank, task))(readings)
+        def start_carry(packed_inputs):
+            return first_carry(task, readings_of(packed_inputs)[0])
 
         def layouts(params) -> tuple[Packing, Packing]:
             # The packings of the carried state and of one step's record (a trace of the step).
             packed_inputs = jax.ShapeDtypeStruct((params.sharpness.shape[0], self._inputs.size), dtype)
-            carry = jax.eval_shape(first_carry, packed_inputs)
+            carry = jax.eval_shape(start_carry, packed_inputs)
 
             def record_of(params, packed_inputs):
-                wrench, tank = first_carry(packed_inputs)
-                first_and_final = jnp.bool_(True)
-                readings = readings_of(packed_inputs)[0]
-                return batched_step(params, readings, wrench, tank, first_and_final, first_and_final)[3]
+                wrench, tank = start_carry(packed_inputs)
+                readings, alive = readings_of(packed_inputs)
+                return guarded(params, readings, alive, wrench, tank, jnp.int32(0))[3]
 
             record = jax.eval_shape(record_of, params, packed_inputs)
             return Packing(carry, num_leading=1, dtype=dtype), Packing(record, num_leading=1, dtype=dtype)
@@ -127,11 +151,8 @@ class NativeRollout:
             def one_group(group):
                 group_params, group_inputs, group_carry = group
                 readings, alive = readings_of(group_inputs)
-                wrench, tank = carry_packing.unpack(group_carry)
-                ctrl, wrench, tank, record = batched_step(group_params, readings, wrench, tank, t == 0, t == horizon)
-                record = record._replace(healthy=record.healthy & alive)
-                # A diverged simulation is no longer stepped; its controls do not matter.
-                ctrl = jnp.where(alive[:, None], ctrl, 0.0)
+                ctrl, wrench, tank, record = guarded(group_params, readings, alive,
+                                                     *carry_packing.unpack(group_carry), t)
                 return ctrl, carry_packing.pack((wrench, tank)), record_packing.pack(record)
 
             ctrl, packed_carry, packed_record = by_group(one_group, (params, packed_inputs, packed_carry), group_size)
@@ -142,7 +163,7 @@ class NativeRollout:
             # The packed carry at the start state, and the records of all states (B, T + 1, n).
             carry_packing, record_packing = self._layouts(params)
             records = jnp.zeros((num_rollouts, horizon + 1, record_packing.size), dtype)
-            return carry_packing.pack(first_carry(packed_inputs)), records
+            return carry_packing.pack(start_carry(packed_inputs)), records
 
         def summary(params, packed_records):
             _, record_packing = self._layouts(params)

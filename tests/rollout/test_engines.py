@@ -1,5 +1,5 @@
-"""MJX and native engines on the point-mass task: agreement, stability record, divergence,
-compilation, and the population-major convenience wrapper."""
+"""MJX and the native engines (compiled and per-step loop) on the point-mass task: agreement,
+stability record, divergence, compilation, and the population-major convenience wrapper."""
 
 import contextlib
 import logging
@@ -23,7 +23,7 @@ from tests.rollout.rollout_helpers import (
     success_agreement,
 )
 
-BACKENDS = ("native", "mjx")
+BACKENDS = ("native", "native_loop", "mjx")
 
 # Success of contact-rich rollouts: 16 of 16 agreed; outcomes near the 1 cm threshold may
 # legitimately flip between float32 and float64 physics, so 14 of 16 are required.
@@ -174,11 +174,50 @@ def test_population_major_flattening(point_mass_task, free_inputs):
     np.testing.assert_allclose(result.total_return[1 * 4 + 2], single.total_return[0], rtol=1e-6)
 
 
-def test_native_engine_flags_a_simulation_that_mujoco_resets(point_mass_task, contact_inputs):
+@pytest.mark.parametrize("inputs", ["free", "contact"])
+def test_the_compiled_native_engine_steps_the_loops_trajectories(free_results, contact_results, inputs):
+    """The same physics call for call and the same control step, group by group: the same bits."""
+    results = {"free": free_results, "contact": contact_results}[inputs]
+    compiled, loop = results["native"], results["native_loop"]
+    for (path, got), expected in zip(jax.tree_util.tree_leaves_with_path(compiled), jax.tree.leaves(loop),
+                                     strict=True):
+        np.testing.assert_array_equal(got, expected, err_msg=jax.tree_util.keystr(path))
+
+
+def test_the_native_kernel_stops_a_simulation_whose_warnings_rise(point_mass_task):
+    """MuJoCo zeroes a control beyond mjMAXVAL and warns (mjWARN_BADCTRL): the kernel's step marks
+    that simulation no longer alive, does not step a simulation that is not, and steps the rest."""
+    from imogic_jax.rollout.native_kernel import READ_TARGET, STEP_TARGET, Kernel
+
+    kernel = Kernel(point_mass_task.model, nsim=3, nstep=2, fields=("qpos", "qvel"))
+    assert kernel.size == point_mass_task.model.nq + point_mass_task.model.nv
+    written = (jax.ShapeDtypeStruct((3, kernel.size), jnp.float32), jax.ShapeDtypeStruct((3,), bool))
+
+    @jax.jit
+    def two_steps(address, ctrl):
+        _, alive = jax.ffi.ffi_call(READ_TARGET, written, has_side_effect=True)(address)
+        first = jax.ffi.ffi_call(STEP_TARGET, written, has_side_effect=True)(address, ctrl, alive)
+        return first, jax.ffi.ffi_call(STEP_TARGET, written, has_side_effect=True)(address, ctrl, first[1])
+
+    start = np.array([[-0.2, 0.0], [-0.2, 0.05], [-0.2, -0.05]])
+    kernel.reset(start)
+    ctrl = np.zeros((3, point_mass_task.model.nu), np.float32)
+    ctrl[1, 0] = 1e11  # beyond mjMAXVAL (1e10)
+    ctrl[2, 0] = 1.0
+    (after_one, alive_one), (after_two, alive_two) = jax.device_get(two_steps(kernel.address, ctrl))
+    np.testing.assert_array_equal(alive_one, [True, False, True])
+    np.testing.assert_array_equal(alive_two, [True, False, True])
+    np.testing.assert_array_equal(after_one[0, :2], start[0].astype(np.float32))  # at rest, no force: still
+    assert after_one[2, 0] > start[2, 0]  # pushed along +x
+    np.testing.assert_array_equal(after_two[1], after_one[1])  # not stepped again
+    assert after_two[2, 0] > after_one[2, 0]
+
+
+def test_native_loop_flags_a_simulation_that_mujoco_resets(point_mass_task, contact_inputs):
     """MuJoCo's C engine resets a simulation whose velocity exceeds mjMAXVAL (warning
     mjWARN_BADQVEL) instead of letting it go non-finite; the engine must catch that."""
     params, initial_qpos = contact_inputs
-    engine = make_rollout(point_mass_task, backend="native", num_rollouts=BATCH).engine
+    engine = make_rollout(point_mass_task, backend="native_loop", num_rollouts=BATCH).engine
     engine(jax.tree.map(jnp.asarray, params), initial_qpos)  # validated, JAX's float
     batch = engine._batch
     batch.bind("qvel")[5] = 1e11

@@ -28,7 +28,7 @@ def test_valid_inputs_run(fn, inputs):
 
 
 def test_unknown_backend(point_mass_task):
-    allowed = r"'auto', 'mjx', 'native', 'warp'"
+    allowed = r"'auto', 'mjx', 'native', 'native_loop', 'warp'"
     with pytest.raises(ValueError, match=rf"unknown rollout backend 'jax'.*{allowed}"):
         make_rollout(point_mass_task, backend="jax", num_rollouts=BATCH)
 
@@ -36,6 +36,31 @@ def test_unknown_backend(point_mass_task):
 def test_auto_backend_follows_jax():
     expected = "native" if jax.default_backend() == "cpu" else "warp"  # warp-lang is a test dependency
     assert resolve_backend("auto") == expected
+
+
+def test_without_a_compiler_the_native_engine_says_so_and_auto_takes_the_loop(point_mass_task, monkeypatch):
+    from imogic_jax.rollout import native_kernel
+
+    monkeypatch.setenv("CXX", "")
+    monkeypatch.setattr(native_kernel.shutil, "which", lambda _name: None)
+    with pytest.raises(native_kernel.KernelUnavailableError, match="needs a C\\+\\+17 compiler.*backend=native_loop"):
+        native_kernel._compiler()
+
+    def unbuildable():
+        raise native_kernel.KernelUnavailableError("no compiler here")
+
+    monkeypatch.setattr(native_kernel, "_library", unbuildable)
+    assert native_kernel.kernel_unavailable() == "no compiler here"
+    if jax.default_backend() == "cpu":
+        assert resolve_backend("auto") == "native_loop"
+    with pytest.raises(native_kernel.KernelUnavailableError, match="no compiler here"):
+        make_rollout(point_mass_task, backend="native", num_rollouts=BATCH + 1)  # a new engine, not a cached one
+
+
+def test_the_native_engine_refuses_to_split_its_batch(point_mass_task):
+    with pytest.raises(ValueError, match="backend=native .* does not split it over devices; sharding=always is "
+                                         "allowed with backend=native_loop, mjx or warp"):
+        make_rollout(point_mass_task, backend="native", num_rollouts=BATCH, sharding="always")
 
 
 @pytest.mark.parametrize("name", ["num_rollouts", "decimation", "horizon"])

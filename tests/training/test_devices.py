@@ -1,8 +1,9 @@
 """Device invariance on the 2 host devices of `--xla_force_host_platform_device_count=2`: training
-(the native engine's control step sharded over them, whole searches to each, 3 searches padded
+(the native loop's control step sharded over them, whole searches to each, 3 searches padded
 to 4) gives the same metrics, bit for bit, as on one device over a full paper-scale run, and
 MJX's sharded batch (padded too) the same rollouts. On one device `sharding=always` runs the
-sharded programs with the plain ones' results; a batch too small to split warns and runs."""
+sharded programs with the plain ones' results; a batch too small to split warns and runs. (The
+compiled native engine does not split its batch: test_validation.py.)"""
 
 import json
 import os
@@ -16,7 +17,8 @@ REPO = Path(__file__).resolve().parents[2]
 def _train(out: Path, devices: int) -> list[dict]:
     env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"}
     result = subprocess.run(
-        [sys.executable, "-m", "experiments.train", "task=block_task1", "num_seeds=3", "video=false", "figures=false",
+        [sys.executable, "-m", "experiments.train", "task=block_task1", "backend=native_loop", "num_seeds=3",
+         "video=false", "figures=false",
          f"hydra.run.dir={out}"], cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     assert "too few to split" not in result.stderr  # 3 searches over 2 devices: padded and sharded
@@ -52,8 +54,9 @@ def run(backend, num, sharding, group_size=None):
             "warnings": [str(w.message) for w in caught]}
 
 task = make_task("block_task2")
-runs = {"mjx": ("mjx", 3, "auto"), "mjx_always": ("mjx", 3, "always"), "native_one_group": ("native", 4, "auto", 4),
-        "native_always": ("native", 4, "always", 2), "native_never": ("native", 4, "never", 2)}
+runs = {"mjx": ("mjx", 3, "auto"), "mjx_always": ("mjx", 3, "always"),
+        "native_one_group": ("native_loop", 4, "auto", 4), "native_always": ("native_loop", 4, "always", 2),
+        "native_never": ("native_loop", 4, "never", 2)}
 print(json.dumps({name: run(*runs[name]) for name in sys.argv[1:]}))
 """
 
