@@ -133,7 +133,7 @@ def markdown(document: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", choices=TASK_NAMES, default="block_task2")
-    parser.add_argument("--backend", choices=("native", "mjx", "warp"), default="native")
+    parser.add_argument("--backend", choices=("native", "native_loop", "mjx", "warp"), default="native")
     parser.add_argument("--num-seeds", nargs="+", type=int, default=[64])
     parser.add_argument("--iterations", type=int, default=50, help="of the whole training")
     parser.add_argument("--phase-iterations", type=int, default=3)

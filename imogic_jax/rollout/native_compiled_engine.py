@@ -19,7 +19,9 @@ test_engines.py; a full paper-scale block Task 2 training's metrics.jsonl is the
 BENCHMARKS.md), though that is XLA's behaviour, not a promise of the design.
 
 The batch is not split over JAX's devices (`sharding=always` is refused): MuJoCo's thread pool
-already spreads the physics over every core, and the control step costs little beside it.
+already spreads the physics over every core, and the control step costs little beside it. On a
+machine whose default JAX device is a GPU the program runs on JAX's CPU device (the kernel's
+handlers are CPU handlers) and its results move to the default device.
 """
 
 import functools
@@ -96,13 +98,19 @@ class NativeRollout:
             return summarize_records(jax.tree.map(lambda leaf: jnp.moveaxis(leaf, 0, 1), records),
                                      decimation=decimation)
 
-        built_from = program_cache.class_fingerprint(type(task)) + program_cache.fingerprint(
-            vars(task), layer, num_rollouts, horizon, decimation, group_size)
-        self._rollout = program_cache.cached_program(rollout, name="native.rollout", closure=built_from,
-                                                     custom_calls=(READ_TARGET, STEP_TARGET))
+        self._cpu = jax.local_devices(backend="cpu")[0]  # the kernel's handlers are the CPU's (this process's)
+        if jax.default_backend() == "cpu":  # kept between processes: a warm run traces nothing
+            built_from = program_cache.class_fingerprint(type(task)) + program_cache.fingerprint(
+                vars(task), layer, num_rollouts, horizon, decimation, group_size)
+            self._rollout = program_cache.cached_program(rollout, name="native.rollout", closure=built_from,
+                                                         custom_calls=(READ_TARGET, STEP_TARGET))
+        else:  # (a saved program is lowered for the default platform)
+            self._rollout = jax.jit(rollout)
 
     def __call__(self, params: IMogicParams, initial_qpos: np.ndarray) -> Rollouts:
         """Rolls out `params` (JAX's default float) from `initial_qpos` (num_rollouts, nq)."""
         self._kernel.reset(initial_qpos)
-        # Done before returning: the next call resets the batch this one steps.
-        return jax.block_until_ready(self._rollout(params, self._kernel.address))
+        # On the CPU, and done before returning: the next call resets the batch this one steps.
+        rollouts = jax.block_until_ready(self._rollout(*jax.device_put((params, self._kernel.address), self._cpu)))
+        default = jax.local_devices()[0]
+        return rollouts if default == self._cpu else jax.device_put(rollouts, default)

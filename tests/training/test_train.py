@@ -125,14 +125,17 @@ def test_checkpoints_every_n_iterations_and_a_resume_re_runs_the_rest_identicall
     assert records(killed) == records(uninterrupted) and [r["iteration"] for r in records(killed)] == [1, 2, 3, 4]
 
 
-def test_a_search_gives_the_same_bits_alone_and_among_five_over_a_full_run(tmp_path):
+def test_a_search_gives_the_same_bits_alone_and_among_five_and_on_the_native_loop_over_a_full_run(tmp_path):
     """Seed invariance: block Task 2 at the paper's scale (50 iterations of 15 rollouts), seeds 0-4
     in one program against seeds 0 and 3 alone: every metric of every iteration, the final state
     and the deployed policy's evaluation are equal, bit for bit (the native engine computes each
-    search's rollouts as one group; the ask and tell are vmapped over searches)."""
+    search's rollouts as one group; the ask and tell are vmapped over searches). Seed 3 alone runs
+    on the native loop (`backend=native_loop`, a jitted call per control step), so it also gives
+    the native engine's bits (one compiled program per rollout)."""
     quiet_train(compose_config("task=block_task2", "num_seeds=5", "figures=false", *QUIET), tmp_path / "five")
-    for seed, index in ((0, 0), (3, 3)):
-        quiet_train(compose_config("task=block_task2", f"seed={seed}", "figures=false", *QUIET), tmp_path / str(seed))
+    for seed, index, backend in ((0, 0, "native"), (3, 3, "native_loop")):
+        quiet_train(compose_config("task=block_task2", f"seed={seed}", f"backend={backend}", "figures=false", *QUIET),
+                    tmp_path / str(seed))
         _, five = latest_state(tmp_path / "five")
         _, alone = latest_state(tmp_path / str(seed))
         for leaf_five, leaf_alone in zip(jax.tree.leaves(five), jax.tree.leaves(alone), strict=True):
