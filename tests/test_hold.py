@@ -277,13 +277,14 @@ def linear_algebra(request, monkeypatch):
     return request.param
 
 
-@pytest.mark.usefixtures("linear_algebra")
 @pytest.mark.parametrize("dim", [2, 3, 6])
-def test_the_certificate_never_certifies_an_unstable_held_loop(dim):
+def test_the_certificate_never_certifies_an_unstable_held_loop(dim, linear_algebra):
     """Over random sets (spanning stiffnesses 1-5000 N/m, dampings 0.1-300 N s/m, masses
     0.5-20 kg, half of them near the edge of the certified set): every certified set has held
     radius < 1 on both sides of the goal, with the exact hold and with MuJoCo's substeps, at the
-    period it is certified for and below (a certificate at 2 T covers 2 T)."""
+    period it is certified for and below (a certificate at 2 T covers 2 T). With an accelerator's
+    linear algebra the certificate is jitted, as the sampler runs it there (JAX's float32)."""
+    certificate = jax.jit(hold.certificate) if linear_algebra == "accelerator" else hold.certificate
     rng = np.random.default_rng(dim)
     certified = 0
     for trial in range(1000):
@@ -291,7 +292,7 @@ def test_the_certificate_never_certifies_an_unstable_held_loop(dim):
         period = PERIOD * (1 + trial % 2)
         spec = hold.make_hold_spec(period, np.linalg.inv(inertia), inertia, physics_step=0.002)
         params = random_policy(rng, dim, trial % 3, near_boundary=trial % 4 >= 2)
-        if not bool(hold.certificate(params, spec).certified):
+        if not bool(certificate(params, spec).certified):
             continue
         certified += 1
         for hold_period in (period, period / 2):
