@@ -21,7 +21,8 @@ BENCHMARKS.md), though that is XLA's behaviour, not a promise of the design.
 The batch is not split over JAX's devices (`sharding=always` is refused): MuJoCo's thread pool
 already spreads the physics over every core, and the control step costs little beside it. On a
 machine whose default JAX device is a GPU the program runs on JAX's CPU device (the kernel's
-handlers are CPU handlers) and its results move to the default device.
+handlers are CPU handlers) and its results move to the default device; there the per-step loop,
+whose control step runs on the GPU, measured faster (2.7x at 16384 block rollouts, BENCHMARKS.md).
 """
 
 import functools
