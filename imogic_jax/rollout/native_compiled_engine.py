@@ -37,6 +37,7 @@ from imogic_jax import program_cache
 from imogic_jax.policy import IMogicParams
 from imogic_jax.rollout.native_engine import by_group, first_carry, guarded_step
 from imogic_jax.rollout.native_kernel import READ_TARGET, STEP_TARGET, Kernel
+from imogic_jax.rollout.packing import Packing
 from imogic_jax.rollout.readings import FIELDS, FieldReader
 from imogic_jax.rollout.step import Layer
 from imogic_jax.rollout.summary import Rollouts, summarize_records
@@ -60,12 +61,14 @@ class NativeRollout:
         if num_rollouts % group_size:
             raise ValueError(f"group_size {group_size} does not divide num_rollouts {num_rollouts}")
         self.num_rollouts = num_rollouts
-        self._kernel = Kernel(task.model, nsim=num_rollouts, nstep=task.timing.num_substeps, fields=FIELDS)
-        data = mujoco.MjData(task.model)
-        shapes = [np.shape(getattr(data, name)) for name in FIELDS]
-        offsets = np.cumsum([0, *(int(np.prod(shape)) for shape in shapes)])
-        assert offsets[-1] == self._kernel.size, (offsets[-1], self._kernel.size)
         dtype = jnp.zeros(()).dtype  # JAX's default float
+        data = mujoco.MjData(task.model)
+        # The kernel writes the fields side by side in this packing's order (its leaves' order).
+        packing = Packing({name: jax.ShapeDtypeStruct((1, *np.shape(getattr(data, name))), dtype) for name in FIELDS},
+                          num_leading=1, dtype=dtype)
+        in_order = list(packing.unpack(np.zeros((1, packing.size))))
+        self._kernel = Kernel(task.model, nsim=num_rollouts, nstep=task.timing.num_substeps, fields=in_order)
+        assert packing.size == self._kernel.size, (packing.size, self._kernel.size)
         read = FieldReader(task.model, task.site_id, task.body_id)
         guarded = guarded_step(task, layer, horizon)
         written = (jax.ShapeDtypeStruct((num_rollouts, self._kernel.size), dtype),  # the fields, side by side
@@ -74,10 +77,7 @@ class NativeRollout:
         step_physics = jax.ffi.ffi_call(STEP_TARGET, written, has_side_effect=True)
 
         def readings_of(fields):  # (rows, size) -> Readings with leading (rows,)
-            rows = fields.shape[0]
-            return read({name: fields[:, start:end].reshape(rows, *shape)
-                         for name, start, end, shape in zip(FIELDS, offsets[:-1], offsets[1:], shapes, strict=True)},
-                        jnp)
+            return read(packing.unpack(fields), jnp)
 
         def one_group(group, t):  # fenced: compiled alone, the same code for one group or several
             params, fields, alive, wrench, tank = lax.optimization_barrier(group)
