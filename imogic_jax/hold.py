@@ -107,8 +107,9 @@ def make_hold_spec(period: float, mobilities, goal_inertia, *, upper_period: flo
             matrices, np.swapaxes(matrices, -1, -2), rtol=1e-6, atol=1e-12)
         require(symmetric and np.all(np.linalg.eigvalsh(matrices) > 0), name, np.round(matrices, 6).tolist(),
                 "finite symmetric positive definite (D, D) matrices (the task-space inertia and its inverse)")
-    return HoldSpec(*(jnp.asarray(value, jnp.float32)
-                      for value in (period, upper_period, physics_step, mobilities, inertia)))
+    # One copy to the device (`jnp.asarray` of host values compiles a program per shape).
+    return jax.device_put(HoldSpec(*(np.asarray(value, np.float32)
+                                     for value in (period, upper_period, physics_step, mobilities, inertia))))
 
 
 def _einsum(xp, subscripts: str, *operands):

@@ -7,7 +7,6 @@ task-space inertia.
 from collections.abc import Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from imogic_jax import search
@@ -126,12 +125,12 @@ def initial_search_state(
         points = np.asarray(attractors, np.float32)
         require(points.shape == (config.num_components, dim), "attractors (shape)", points.shape,
                 f"K = {config.num_components} points of D = {dim} coordinates (goal frame)")
-        state = state._replace(attractor_mean=jnp.asarray(points.reshape(-1)))
-        state = state._replace(best_params=search.mean_params(state))
+        state = state._replace(attractor_mean=jax.device_put(points.reshape(-1)))
+        state = state._replace(best_params=jax.device_put(search.mean_params(jax.device_get(state))))
     if config.stability == "hold":
         spec = hold_spec(task) if hold is None else hold
         # On the host (NumPy): eager JAX would load or compile an executable per operation (0.6 s).
-        mean = certificate(*jax.tree.map(np.asarray, (search.mean_params(state), spec)))
+        mean = certificate(*jax.device_get((search.mean_params(jax.device_get(state)), spec)))
         require(bool(mean.certified), "the initial distribution's mean",
                 f"kappa = {float(mean.kappa):.3g}, local ratio = {float(mean.local_ratio):.3g}, local kappa = "
                 f"{float(mean.local_kappa):.3g} at a control period of {float(spec.period) * 1e3:g} ms",

@@ -36,10 +36,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from imogic_jax.arrays import Array
 from imogic_jax.distributions import entropy_gamma, wishart_entropy, wishart_sample
 from imogic_jax.hold import HoldSpec, certificate
 from imogic_jax.impedance_design import structured_critical_damping
-from imogic_jax.policy import IMogicParams, is_stable
+from imogic_jax.policy import IMogicParams, is_stable, namespace
 from imogic_jax.validation import is_int, is_number, require
 
 # The positive-definite factors, named as the fields of `IMogicParams` they sample.
@@ -134,9 +135,9 @@ jax.tree_util.register_static(SearchConfig)
 class SearchParams(NamedTuple):
     """Traced hyperparameters of `ask` and `tell` (vmap adds a leading axis)."""
 
-    beta: jax.Array  # ()  exploitation rate beta > 0 of eq. (7b)
-    attractor_variance_floor: jax.Array  # ()  added to the attractors' MLE covariance, x I
-    max_dof: jax.Array  # ()  upper bound on every dof
+    beta: Array  # ()  exploitation rate beta > 0 of eq. (7b)
+    attractor_variance_floor: Array  # ()  added to the attractors' MLE covariance, x I
+    max_dof: Array  # ()  upper bound on every dof
     hold: HoldSpec | None  # the hold certificate's period and mobility bound (stability="hold")
 
 
@@ -170,34 +171,33 @@ def make_params(
              f"a number with 2 <= max_dof <= {_MAX_DOF_LIMIT:g}")
     require(hold is None or isinstance(hold, HoldSpec), "hold", type(hold).__name__,
             "None or a hold.HoldSpec (hold.make_hold_spec)")
-    return SearchParams(beta=jnp.asarray(beta, jnp.float32),
-                        attractor_variance_floor=jnp.asarray(attractor_variance_floor, jnp.float32),
-                        max_dof=jnp.asarray(max_dof, jnp.float32), hold=hold)
+    return jax.device_put(SearchParams(beta=_float32(beta), attractor_variance_floor=_float32(attractor_variance_floor),
+                                       max_dof=_float32(max_dof), hold=hold))
 
 
 class WishartFactor(NamedTuple):
     """Wishart distributions of a batch of d x d SPD matrices, in mean / dof form."""
 
-    mean: jax.Array  # (*batch, d, d)  E[M] = dof * W
-    dof: jax.Array  # (*batch,)        nu > d - 1
-    gamma: jax.Array  # ()             -d ln(nu)/dH of eq. (7b), at the initial dof
+    mean: Array  # (*batch, d, d)  E[M] = dof * W
+    dof: Array  # (*batch,)        nu > d - 1
+    gamma: Array  # ()             -d ln(nu)/dH of eq. (7b), at the initial dof
 
 
 class SearchState(NamedTuple):
     """The sampling distribution of eq. (8); B blocks of size d per matrix ((1, D) or (2, 3))."""
 
-    attractor_mean: jax.Array  # (K * D,)       mean of [mu_1; ...; mu_K]
-    attractor_cov: jax.Array  # (K * D, K * D)  its covariance
+    attractor_mean: Array  # (K * D,)       mean of [mu_1; ...; mu_K]
+    attractor_cov: Array  # (K * D, K * D)  its covariance
     base_stiffness: WishartFactor  # mean (B, d, d), dof (B,)        S0
     base_damping: WishartFactor  # mean (B, d, d), dof (B,)          D0
     stiffness: WishartFactor  # mean (K, B, d, d), dof (K, B)        S_k
     damping: WishartFactor  # mean (K, B, d, d), dof (K, B)          D_k
     sharpness: WishartFactor  # mean (K, 1, 1), dof (K,)             l_k (1-D Wishart = Gamma)
-    iteration: jax.Array  # ()  number of completed iterations (`tell` calls)
-    best_return: jax.Array  # ()  best single return seen by `tell` (-inf before any finite one)
+    iteration: Array  # ()  number of completed iterations (`tell` calls)
+    best_return: Array  # ()  best single return seen by `tell` (-inf before any finite one)
     best_params: IMogicParams  # the parameter set that achieved it (the mean before that)
-    draws: jax.Array  # ()  candidates the last `ask` drew (N_s when none was rejected)
-    exhausted: jax.Array  # ()  bool: the last `ask` hit max_draw_rounds; its population is NaN
+    draws: Array  # ()  candidates the last `ask` drew (N_s when none was rejected)
+    exhausted: Array  # ()  bool: the last `ask` hit max_draw_rounds; its population is NaN
     config: SearchConfig  # static
 
 
@@ -211,11 +211,12 @@ def _split_blocks(matrices, num_blocks: int):
     return blocks.transpose(*range(rank - 3), rank - 1, rank - 3, rank - 2)
 
 
-def _assemble_blocks(blocks: jax.Array) -> jax.Array:
-    """The block-diagonal (..., B d, B d) matrices of blocks (..., B, d, d), exactly."""
+def _assemble_blocks(blocks: Array) -> Array:
+    """The block-diagonal (..., B d, B d) matrices of numpy or jax blocks (..., B, d, d), exactly."""
     *batch, num_blocks, size, _ = blocks.shape
-    on_diagonal = jnp.eye(num_blocks, dtype=bool)[:, None, :, None]  # (B, 1, B, 1)
-    full = jnp.where(on_diagonal, blocks[..., :, :, None, :], 0.0)  # (..., B, d, B, d)
+    xp = namespace(blocks)
+    on_diagonal = xp.eye(num_blocks, dtype=bool)[:, None, :, None]  # (B, 1, B, 1)
+    full = xp.where(on_diagonal, blocks[..., :, :, None, :], xp.zeros((), blocks.dtype))  # (..., B, d, B, d)
     return full.reshape(*batch, num_blocks * size, num_blocks * size)
 
 
@@ -224,7 +225,7 @@ def _as_matrices(name: str, values: jax.Array, num_blocks: int) -> jax.Array:
     return values[..., None, None] if name == "sharpness" else _split_blocks(values, num_blocks)
 
 
-def _as_params(name: str, matrices: jax.Array) -> jax.Array:
+def _as_params(name: str, matrices: Array) -> Array:
     """Inverse of `_as_matrices`."""
     return matrices[..., 0, 0] if name == "sharpness" else _assemble_blocks(matrices)
 
@@ -297,7 +298,7 @@ def _make_state(
             gamma=_float32(entropy_gamma(1, sharpness_dof)),
         ),
     }
-    return SearchState(
+    return jax.device_put(SearchState(
         attractor_mean=attractor_mean,
         attractor_cov=_float32(np.diag(np.tile(attractor_variances, num))),
         base_stiffness=factors["base_stiffness"],
@@ -305,18 +306,22 @@ def _make_state(
         stiffness=factors["stiffness"],
         damping=factors["damping"],
         sharpness=factors["sharpness"],
-        iteration=jnp.zeros((), jnp.int32),
-        best_return=jnp.full((), -jnp.inf, jnp.float32),
+        iteration=np.zeros((), np.int32),
+        best_return=np.full((), -np.inf, np.float32),
         best_params=_mean_params(config, attractor_mean, factors),
-        draws=jnp.zeros((), jnp.int32),
-        exhausted=jnp.zeros((), bool),
+        draws=np.zeros((), np.int32),
+        exhausted=np.zeros((), bool),
         config=config,
-    )
+    ))
 
 
-def _float32(values) -> jax.Array:
-    """Built in NumPy (float64), converted once."""
-    return jnp.asarray(values, jnp.float32)
+def _float32(values) -> np.ndarray:
+    """Built in NumPy (float64), rounded to float32 once.
+
+    Moved to the device with the whole state: `jax.device_put` of host arrays is a copy, where
+    `jnp.asarray` compiles a program per shape.
+    """
+    return np.asarray(values, np.float32)
 
 
 def _check_positive(name: str, value) -> None:
@@ -479,7 +484,7 @@ def mean_params(state: SearchState) -> IMogicParams:
     return _mean_params(state.config, state.attractor_mean, {name: getattr(state, name) for name in FACTORS})
 
 
-def _mean_params(config: SearchConfig, attractor_mean: jax.Array, factors: dict[str, WishartFactor]) -> IMogicParams:
+def _mean_params(config: SearchConfig, attractor_mean: Array, factors: dict[str, WishartFactor]) -> IMogicParams:
     means = {name: _as_params(name, factor.mean) for name, factor in factors.items()}
     return IMogicParams(
         base_stiffness=means["base_stiffness"],
@@ -520,9 +525,8 @@ def ask(
     """
     config = state.config
     num = config.num_samples
-    first = _draw(key, state)
     if config.stability == "continuous":
-        return first, state._replace(draws=jnp.asarray(num, jnp.int32), exhausted=jnp.asarray(False))
+        return _draw(key, state), state._replace(draws=jnp.asarray(num, jnp.int32), exhausted=jnp.asarray(False))
     spec = _hold_spec(params)
     certified = jax.vmap(lambda member: certificate(member, spec).certified)
 
@@ -543,7 +547,7 @@ def ask(
         # single rounds in turn would be; rounds at or past the cap are not drawn and pass nothing.
         round_, population, filled, draws = carry
         rounds = round_ + jnp.arange(config.rounds_per_step)
-        candidates = jax.vmap(lambda r: _draw(jax.random.fold_in(key, r), state))(rounds)  # leaves (M, N_s, ...)
+        candidates = jax.vmap(lambda r: _draw(_round_key(key, r), state))(rounds)  # leaves (M, N_s, ...)
         passes = jax.vmap(certified)(candidates) & (rounds < config.max_draw_rounds)[:, None]  # (M, N_s)
         flat = jax.tree.map(lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), candidates)
         drawn = jnp.sum(rounds < config.max_draw_rounds) * num
@@ -553,10 +557,19 @@ def ask(
         round_, _, filled, _ = carry
         return (round_ < config.max_draw_rounds) & (filled < num)
 
-    empty = jax.tree.map(lambda leaf: jnp.full_like(leaf, jnp.nan), first)  # NaN: refused by every check
-    start = (jnp.asarray(1), *admit(empty, jnp.asarray(0), jnp.asarray(0, jnp.int32), first, certified(first), num))
+    # Round 0 is the loop's first step, not a step of its own before the loop: the sampler's
+    # program then holds the draws and the certificate once (it loads from the compilation
+    # cache in about half the time), and its populations are the same.
+    shapes = jax.eval_shape(_draw, key, state)
+    empty = jax.tree.map(lambda leaf: jnp.full(leaf.shape, jnp.nan, leaf.dtype), shapes)  # NaN: refused by every check
+    start = (jnp.asarray(0), empty, jnp.asarray(0), jnp.asarray(0, jnp.int32))
     _, population, filled, draws = jax.lax.while_loop(unfinished, redraw, start)
     return population, state._replace(draws=draws, exhausted=filled < num)
+
+
+def _round_key(key: jax.Array, round_: jax.Array) -> jax.Array:
+    """The key of rejection round `round_`: `key` itself for round 0, fold_in(key, round_) after."""
+    return jnp.where(round_ == 0, key, jax.random.fold_in(key, round_))
 
 
 def _hold_spec(params: SearchParams) -> HoldSpec:
@@ -617,7 +630,7 @@ def _weighted_mean(weights: jax.Array, values: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(weights > 0, weights * values, 0.0), axis=0)
 
 
-def _mean_or_zero(values: jax.Array) -> jax.Array:
+def _mean_or_zero(values: Array) -> jax.Array:
     return jnp.sum(values) / max(values.size, 1)
 
 
@@ -745,12 +758,16 @@ def _safeguard_mean(old: SearchState, new: SearchState, params: SearchParams) ->
     def certified(fraction):
         return certificate(mean_params(moved(fraction)), spec).certified
 
-    full = certified(jnp.ones(()))
-    low, high = jnp.zeros(()), jnp.ones(())
-    for _ in range(_MEAN_SEARCH_STEPS):
+    def bisection_step(_, bracket):
+        low, high = bracket
         middle = 0.5 * (low + high)
         ok = certified(middle)
-        low, high = jnp.where(ok, middle, low), jnp.where(ok, high, middle)
+        return jnp.where(ok, middle, low), jnp.where(ok, high, middle)
+
+    full = certified(jnp.ones(()))
+    # A loop, not unrolled: the update's program then holds one certificate of the bisection,
+    # not ten, and loads from the compilation cache in a third of the time (BENCHMARKS.md).
+    low, _ = jax.lax.fori_loop(0, _MEAN_SEARCH_STEPS, bisection_step, (jnp.zeros(()), jnp.ones(())))
     step = jnp.where(full, 1.0, low)
     return jax.tree.map(lambda full_leaf, part: jnp.where(full, full_leaf, part), new, moved(low)), step
 
@@ -759,8 +776,8 @@ def _update_factor(
     factor: WishartFactor,
     elites: jax.Array,
     weights: jax.Array,
-    rate: jax.Array,
-    max_dof: jax.Array,
+    rate: Array,
+    max_dof: Array,
 ) -> WishartFactor:
     """Eq. (7) for one factor; `elites` (N_e, *batch, d, d), `rate` = beta (R_e - R_b) / |R_b|."""
     return factor._replace(

@@ -17,7 +17,6 @@ from types import MappingProxyType
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -88,8 +87,8 @@ def readings_from_mjdata(model: mujoco.MjModel, data: mujoco.MjData, site_id: in
 
 
 def as_jax(readings: Readings) -> Readings:
-    """The readings as JAX arrays in JAX's default float type."""
-    return jax.tree.map(jnp.asarray, readings)
+    """The readings as JAX arrays in JAX's default float type (one copy to the device)."""
+    return jax.device_put(readings)
 
 
 class Task(abc.ABC):

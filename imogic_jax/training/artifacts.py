@@ -33,10 +33,6 @@ EXPLORATION_FILE = "exploration.npz"  # their end-effector paths, per seed and i
 MetricsBySeed = dict[int, list[dict[str, Any]]]
 
 
-def _first(tree: Any) -> Any:
-    return jax.tree.map(lambda leaf: np.asarray(leaf[0]), tree)
-
-
 def save_first_iteration(run_dir: Path, population: policy.IMogicParams, rollouts: Rollouts) -> None:
     """Keeps rollout 0 of the first seed's first iteration (Fig. 6a and 6d).
 
@@ -49,7 +45,7 @@ def save_first_iteration(run_dir: Path, population: policy.IMogicParams, rollout
     """
     directory = Path(run_dir) / FIGURES_DIR
     directory.mkdir(exist_ok=True)
-    params = _first(_first(population))
+    params = jax.tree.map(lambda leaf: np.asarray(leaf)[0, 0], population)
     np.savez(
         directory / FIRST_ITERATION_FILE,
         s=np.asarray(rollouts.s[0]),

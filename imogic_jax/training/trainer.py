@@ -112,11 +112,11 @@ def initial_state(config: TrainConfig, task: Task, spec: hold.HoldSpec | None = 
 
 
 def deploy_params(config: TrainConfig, state: search.SearchState) -> policy.IMogicParams:
-    """The deterministic policy of the first seed (leading axis num_seeds).
+    """The deterministic policy of the first seed (leading axis num_seeds), as NumPy arrays.
 
     The distribution mean, or the best elite with `deploy=best_elite`.
     """
-    first_seed = jax.tree.map(lambda leaf: leaf[0], state)
+    first_seed = jax.tree.map(lambda leaf: leaf[0], jax.device_get(state))
     return search.mean_params(first_seed) if config.deploy == "mean" else first_seed.best_params
 
 
@@ -291,9 +291,11 @@ class Trainer:
                 seed's members are stored (`deployment.stored_policy` by index).
             returns: their returns, (num_seeds, N_s).
         """
+        # On the host, at once: indexing device arrays leaf by leaf ran a program per index.
+        state, population = jax.device_get((state, population))
         first_seed = jax.tree.map(lambda leaf: leaf[0], state)
         members = [] if population is None else [
-            params_to_json(jax.tree.map(lambda leaf, i=index: np.asarray(leaf[0, i]), population))
+            params_to_json(jax.tree.map(lambda leaf, i=index: leaf[0, i], population))
             for index in range(int(population.sharpness.shape[1]))]
         return {
             "task": self.task.name,
