@@ -374,7 +374,7 @@ class Trainer:
         Raises SamplingExhaustedError where a seed's sampler hit its cap of rounds.
         """
         population, state = self._ask(self.iteration_keys(iteration), state, self.search_params)
-        if bool(np.any(state.exhausted)):
+        if np.asarray(state.exhausted).any():
             acceptance = self.config.num_samples / np.asarray(state.draws)
             raise SamplingExhaustedError(
                 f"iteration {iteration + 1}: the certified sampler found no parameter set passing the hold "
@@ -391,12 +391,12 @@ class Trainer:
         certificate (-1 for a task without one); raises where any would be run.
         """
         # The sampler cannot produce unstable parameters; these guards make sure none is ever run.
-        violations = np.asarray(~self._stable(flat)).reshape(self.num_local, -1).sum(axis=1)
+        violations = (~np.asarray(self._stable(flat))).reshape(self.num_local, -1).sum(axis=1)
         if violations.any():
             raise RuntimeError(f"iteration {iteration + 1}: {int(violations.sum())} sampled parameter sets violate "
                                "eq. (6); nothing was rolled out (a corrupted search state?)")
         uncertified = (np.full(self.num_local, -1) if self.hold_spec is None else
-                       np.asarray(~self._certified(flat, self.hold_spec)).reshape(self.num_local, -1).sum(axis=1))
+                       (~np.asarray(self._certified(flat, self.hold_spec))).reshape(self.num_local, -1).sum(axis=1))
         if self.config.stability == "hold" and uncertified.any():
             raise RuntimeError(f"iteration {iteration + 1}: {int(uncertified.sum())} sampled parameter sets fail the "
                                "hold certificate; nothing was rolled out (a corrupted search state?)")
