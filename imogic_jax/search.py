@@ -766,7 +766,7 @@ def _safeguard_mean(old: SearchState, new: SearchState, params: SearchParams) ->
 
     full = certified(jnp.ones(()))
     # A loop, not unrolled: the update's program then holds one certificate of the bisection,
-    # not ten, and loads from the compilation cache in a third of the time (BENCHMARKS.md).
+    # not ten, and loads from the compilation cache in a quarter of the time or less (BENCHMARKS.md).
     low, _ = jax.lax.fori_loop(0, _MEAN_SEARCH_STEPS, bisection_step, (jnp.zeros(()), jnp.ones(())))
     step = jnp.where(full, 1.0, low)
     return jax.tree.map(lambda full_leaf, part: jnp.where(full, full_leaf, part), new, moved(low)), step
