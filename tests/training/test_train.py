@@ -352,3 +352,29 @@ def test_a_sweeps_console_lines_summarise_its_seeds():
     assert success_text({"0": 1.0, "1": 0.5}) == "seed 0: 1.00, seed 1: 0.50"
     assert success_text({str(seed): seed / 20 for seed in range(20)}) == (
         "mean 0.47, median 0.50, min 0.00, max 0.95 over 20 seeds (each in summary.json)")
+
+
+def test_host_values_reach_the_device_in_explicit_copies(tmp_path):
+    """The search state, its parameters and the hold spec a run starts from, a checkpoint's meta
+    item and the deployed policy are made on the host and copied with `jax.device_put`. JAX's
+    transfer guard refuses the implicit copies of eager operations (`jnp.asarray` of a host
+    array, indexing a device array), each a program compiled and loaded per shape: 95 programs
+    in a run before, 30 after (BENCHMARKS.md, "The first iteration's programs")."""
+    from imogic_jax.initialization import hold_spec
+    from imogic_jax.training.trainer import Trainer, deploy_params
+
+    trainer = Trainer(compose_config("iterations=1", *QUIET), tmp_path)
+    try:
+        state, population, rollouts, _ = trainer.step(trainer.fresh_state(), 0)
+        returns = np.asarray(rollouts.total_return).reshape(1, -1)
+        with jax.transfer_guard("disallow"):
+            fresh = search.init_uninformative(state.config, stiffness=10.0, damping=9.0)
+            spec = hold_spec(trainer.task)
+            params = search.make_params(beta=1.0, hold=spec)
+            meta = trainer.meta(state, population, returns)
+            deploy = deploy_params(trainer.config, state)
+    finally:
+        trainer.close()
+    assert all(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves((fresh, spec, params)))
+    assert meta["certificate"]["certified"] and meta["population_returns"] == returns[0].tolist()
+    assert all(isinstance(leaf, np.ndarray) for leaf in deploy)
