@@ -294,6 +294,7 @@ class Trainer:
         # On the host, at once: indexing device arrays leaf by leaf ran a program per index.
         state, population = jax.device_get((state, population))
         first_seed = jax.tree.map(lambda leaf: leaf[0], state)
+        deploy = deploy_params(self.config, state)
         members = [] if population is None else [
             params_to_json(jax.tree.map(lambda leaf, i=index: leaf[0, i], population))
             for index in range(int(population.sharpness.shape[1]))]
@@ -304,13 +305,13 @@ class Trainer:
             "seeds": list(self.config.seeds),
             "config": self.config.to_dict(),
             "deploy": self.config.deploy,
-            "deploy_policy": params_to_json(deploy_params(self.config, state)),
+            "deploy_policy": params_to_json(deploy),
             "policies": {"mean": params_to_json(search.mean_params(first_seed)),
                          "best_elite": params_to_json(first_seed.best_params)},
             "population": members,
             "population_returns": [] if returns is None else [_json_number(value) for value in returns[0]],
             "control_dt": self.task.timing.control_dt,
-            **self._certificate_meta(deploy_params(self.config, state)),
+            **self._certificate_meta(deploy),
         }
 
     def _certificate_meta(self, deploy: policy.IMogicParams) -> dict[str, Any]:
