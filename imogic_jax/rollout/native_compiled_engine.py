@@ -100,6 +100,7 @@ class NativeRollout:
                                      decimation=decimation)
 
         self._cpu = jax.local_devices(backend="cpu")[0]  # the kernel's handlers are the CPU's (this process's)
+        self._default = jax.local_devices()[0]  # where the results go
         if jax.default_backend() == "cpu":  # kept between processes: a warm run traces nothing
             built_from = program_cache.class_fingerprint(type(task)) + program_cache.fingerprint(
                 vars(task), layer, num_rollouts, horizon, decimation, group_size)
@@ -113,5 +114,4 @@ class NativeRollout:
         self._kernel.reset(initial_qpos)
         # On the CPU, and done before returning: the next call resets the batch this one steps.
         rollouts = jax.block_until_ready(self._rollout(*jax.device_put((params, self._kernel.address), self._cpu)))
-        default = jax.local_devices()[0]
-        return rollouts if default == self._cpu else jax.device_put(rollouts, default)
+        return rollouts if self._default == self._cpu else jax.device_put(rollouts, self._default)
