@@ -6,7 +6,6 @@ inputs.
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from imogic_jax.validation import require
 
@@ -79,5 +78,7 @@ def reaching_stiffness(inertia, duration: float, *, residual: float = 0.01) -> n
     """
     require(0.0 < residual < 1.0, "residual", residual, "a number in (0, 1)")
     require(duration > 0.0, "duration", duration, "a number > 0 (s)")
+    import scipy.optimize  # here: 0.13 s of every training's start-up otherwise, for informative runs only
+
     omega_t = scipy.optimize.brentq(lambda x: (1.0 + x) * np.exp(-x) - residual, 1e-9, 100.0)
     return np.diag(np.diag(np.asarray(inertia, np.float64)) * (omega_t / duration) ** 2)
