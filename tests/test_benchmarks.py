@@ -228,3 +228,33 @@ def test_the_step_dispatch_counts_a_conds_branches_apart_and_looks_into_nested_p
     products = jax.make_jaxpr(lambda a, b: (a[0] @ b[0], a @ b))(jnp.ones((4, 2, 2)), jnp.ones((4, 2, 2))).jaxpr
     assert [cost_kind(eq) for eq in equations(products, with_fallback=False) if eq.primitive.name == "dot_general"] \
         == ["np.matmul", BATCHED_MATMUL]
+
+
+def test_the_scaling_figure_labels_each_curve_with_where_it_ran_and_refuses_other_files(tmp_path, capsys):
+    from benchmarks import scaling
+
+    gpu = "gpu: NVIDIA H100 80GB HBM3 x1 (x86_64), 16 CPU cores"
+    rows = [{"task": "block_task2", "engine": engine, "solver": "task", "passivity": "tank", "batch": batch,
+             "physics_steps_per_second": rate, "skipped": None}
+            for engine, batch, rate in (("warp", 1024, 1.5e6), ("warp", 16384, 1.5e7), ("native", 1024, 1e6))]
+    rows.append({"task": "block_task2", "engine": "mjx", "solver": "task", "batch": 65536, "skipped": "no GPU"})
+    sweep = {"device": "cpu: cpu x1 (x86_64), 2 CPU cores", "task": "block_task2", "backend": "native",
+             "rows": [{"num_seeds": 1, "phases": {"ask": 0.01, "rollouts": 0.04}},
+                      {"num_seeds": 64, "phases": {"ask": 0.2, "rollouts": 2.5}, "whole": {"iteration_s": 2.6}}]}
+    (tmp_path / "throughput.json").write_text(json.dumps({"device": gpu, "rows": rows}))
+    (tmp_path / "sweep.json").write_text(json.dumps(sweep))
+    scaling.main(["--throughput", str(tmp_path / "throughput.json"), "--sweeps", str(tmp_path / "sweep.json"),
+                  "--out", str(tmp_path / "scaling.png")])
+    printed = capsys.readouterr().out
+    assert "block_task2 warp on H100 80GB HBM3: 1024 -> 1.5e+06, 16384 -> 1.5e+07" in printed
+    assert "block_task2 native on 16 CPU cores: 1024 -> 1e+06" in printed  # the host's cores, on a GPU machine
+    assert "mjx" not in printed  # a skipped row draws nothing
+    assert "block_task2 native on 2 CPU cores: 1 -> 0.05, 64 -> 2.6" in printed  # phases' sum, else the whole run's
+    assert (tmp_path / "scaling.png").stat().st_size > 0
+    assert scaling.medians([(1024, 2.0), (16, 1.0), (1024, 4.0)]) == [(16, 1.0), (1024, 3.0)]  # a row measured twice
+    for arguments, message in ((["--sweeps", str(tmp_path / "throughput.json")], "has no task, backend"),
+                               (["--throughput", str(tmp_path / "absent.json")], "cannot be read as JSON"),
+                               ([], "give at least one --throughput or --sweeps file")):
+        with pytest.raises(SystemExit) as stopped:
+            scaling.main(arguments)
+        assert stopped.value.code == 2 and message in capsys.readouterr().err

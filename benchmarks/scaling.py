@@ -1,0 +1,147 @@
+"""How cost grows, per engine and device: one figure from the benchmarks' measured JSON files.
+
+    python -m benchmarks.scaling \
+        --throughput results/throughput/throughput.json results/gpu_h100/<date>/throughput/throughput.json \
+        --sweeps results/sweep_cpu/sweep.json results/gpu_h100/<date>/sweep/sweep.json \
+        --out results/scaling.png
+
+Left: physics steps/s against the rollouts in the batch (the `throughput.json` files of
+`benchmarks.throughput`). Right: seconds per ES iteration against the number of independent
+paper-scale searches in one program (the `sweep.json` files of `benchmarks.sweep_scale`: the
+whole training's median later iteration where it ran, else the sum of its phases). It measures
+nothing itself. Each curve is labelled with where it ran: the GPU's name for the MJX and Warp
+engines, the host's CPU cores for the native engines and the hand-written MuJoCo loops (on a
+GPU machine too).
+"""
+
+import argparse
+import json
+import statistics
+from pathlib import Path
+from typing import Any
+
+HOST_ENGINES = ("native", "native_loop", "mj_step", "batch")  # they run on the host's cores
+TASK_MARKERS = {"block_task1": "s", "block_task2": "o", "block_task3": "D", "peg_in_hole": "^"}
+
+
+class ScalingInputError(ValueError):
+    """A file that is not a benchmark's JSON of the expected kind."""
+
+
+def read_document(path: Path, producer: str, required: tuple[str, ...]) -> dict[str, Any]:
+    """The JSON of `path`, checked to be what `python -m benchmarks.<producer>` writes."""
+    expected = f"expected the JSON that python -m benchmarks.{producer} writes"
+    try:
+        document = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ScalingInputError(f"{path}: cannot be read as JSON ({error}); {expected}") from error
+    missing = [key for key in (*required, "rows") if not isinstance(document, dict) or key not in document]
+    if missing:
+        raise ScalingInputError(f"{path}: has no {', '.join(missing)}; {expected}")
+    return document
+
+
+def where(device: str, engine: str) -> str:
+    """`H100 80GB HBM3` for a GPU engine, `16 CPU cores` for a host one; from the JSON's `device`.
+
+    `device` is `benchmarks.training_runs.machine`'s text, e.g. `gpu: NVIDIA H100 80GB HBM3 x1
+    (x86_64), 16 CPU cores` or `cpu: cpu x1 (x86_64), 2 CPU cores`.
+    """
+    platform, _, rest = device.partition(": ")
+    cores = rest.rpartition(", ")[2]
+    if platform == "cpu" or engine in HOST_ENGINES:
+        return cores
+    return rest.split(" x")[0].removeprefix("NVIDIA ")
+
+
+def throughput_curves(documents: list[dict[str, Any]]) -> dict[str, list[tuple[int, float]]]:
+    """`label -> [(batch, physics steps/s)]`, one curve per device, task, engine, solver and layer."""
+    curves: dict[str, list[tuple[int, float]]] = {}
+    for document in documents:
+        for row in document["rows"]:
+            if row.get("skipped") or not row.get("physics_steps_per_second"):
+                continue
+            settings = " ".join(part for part in (row.get("solver"), row.get("passivity"))
+                                if part not in (None, "task", "tank", "none"))
+            label = " ".join(part for part in (row["task"], row["engine"], settings, "on",
+                                               where(document["device"], row["engine"])) if part)
+            curves.setdefault(label, []).append((row["batch"], row["physics_steps_per_second"]))
+    return {label: sorted(points) for label, points in curves.items()}
+
+
+def iteration_seconds(row: dict[str, Any]) -> float | None:
+    """A sweep row's seconds per iteration: the whole run's median later one, else its phases' sum."""
+    whole = row.get("whole") or {}
+    if whole.get("iteration_s"):
+        return whole["iteration_s"]
+    phases = row.get("phases") or {}
+    return sum(phases.values()) if phases else None
+
+
+def sweep_curves(documents: list[dict[str, Any]]) -> dict[str, list[tuple[int, float]]]:
+    """`label -> [(number of searches, s per ES iteration)]`, one curve per device, task and engine."""
+    curves: dict[str, list[tuple[int, float]]] = {}
+    for document in documents:
+        label = f"{document['task']} {document['backend']} on {where(document['device'], document['backend'])}"
+        for row in document["rows"]:
+            seconds = iteration_seconds(row)
+            if seconds is not None:
+                curves.setdefault(label, []).append((row["num_seeds"], seconds))
+    return {label: sorted(points) for label, points in curves.items()}
+
+
+def medians(points: list[tuple[int, float]]) -> list[tuple[int, float]]:
+    """One point per x: the median of the files' measurements there (a row measured twice)."""
+    return [(x, statistics.median(y for other, y in points if other == x)) for x in sorted({x for x, _ in points})]
+
+
+def plot(throughput: dict[str, list[tuple[int, float]]], sweeps: dict[str, list[tuple[int, float]]],
+         path: Path) -> None:
+    """The two panels, log-log, into `path` (PNG); where a curve has several points at one x, their median."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, (rate_axis, sweep_axis) = plt.subplots(1, 2, figsize=(12, 4.6))
+    for axis, curves in ((rate_axis, throughput), (sweep_axis, sweeps)):
+        for index, (label, measured) in enumerate(sorted(curves.items())):
+            points = medians(measured)
+            marker = next((m for task, m in TASK_MARKERS.items() if label.startswith(task)), "o")
+            axis.plot([p[0] for p in points], [p[1] for p in points], marker=marker, label=label,
+                      color=f"C{index % 10}", linestyle="-" if index < 10 else "--")
+        axis.grid(True, which="both", alpha=0.3)
+        if axis.lines:
+            axis.legend(fontsize=7)
+    rate_axis.set(xscale="log", yscale="log", xlabel="rollouts in the batch", ylabel="physics steps/s",
+                  title="one rollout of the whole batch")
+    sweep_axis.set(xscale="log", yscale="log", xlabel="independent searches in one program (15 rollouts each)",
+                   ylabel="s per ES iteration", title="paper-scale searches side by side")
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--throughput", nargs="*", type=Path, default=[], help="throughput.json files")
+    parser.add_argument("--sweeps", nargs="*", type=Path, default=[], help="sweep.json files")
+    parser.add_argument("--out", type=Path, default=Path("results/scaling.png"))
+    args = parser.parse_args(argv)
+    if not args.throughput and not args.sweeps:
+        parser.error("give at least one --throughput or --sweeps file")
+    try:
+        throughput = throughput_curves([read_document(p, "throughput", ("device",)) for p in args.throughput])
+        sweeps = sweep_curves([read_document(p, "sweep_scale", ("device", "task", "backend"))
+                               for p in args.sweeps])
+    except ScalingInputError as error:
+        parser.error(str(error))
+    plot(throughput, sweeps, args.out)
+    for label, points in {**throughput, **sweeps}.items():
+        print(f"{label}: " + ", ".join(f"{x} -> {y:.3g}" for x, y in points))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
