@@ -9,9 +9,9 @@ Left: physics steps/s against the rollouts in the batch (the `throughput.json` f
 `benchmarks.throughput`). Right: seconds per ES iteration against the number of independent
 paper-scale searches in one program (the `sweep.json` files of `benchmarks.sweep_scale`: the
 whole training's median later iteration where it ran, else the sum of its phases). It measures
-nothing itself. Each curve is labelled with where it ran: the GPU's name for the MJX and Warp
-engines, the host's CPU cores for the native engines and the hand-written MuJoCo loops (on a
-GPU machine too).
+nothing itself. Each curve is labelled with where it ran (the GPU's name for the MJX and Warp
+engines, the host's CPU cores for the native engines and the hand-written MuJoCo loops, on a GPU
+machine too) and the day it was measured.
 """
 
 import argparse
@@ -54,6 +54,11 @@ def where(device: str, engine: str) -> str:
     return rest.split(" x")[0].removeprefix("NVIDIA ")
 
 
+def dated(document: dict[str, Any]) -> str:
+    """`(2026-12-15)`, the day the file was measured, so that runs of different days stay apart."""
+    return f"({document['date']})" if document.get("date") else ""
+
+
 def throughput_curves(documents: list[dict[str, Any]]) -> dict[str, list[tuple[int, float]]]:
     """`label -> [(batch, physics steps/s)]`, one curve per device, task, engine, solver and layer."""
     curves: dict[str, list[tuple[int, float]]] = {}
@@ -64,7 +69,7 @@ def throughput_curves(documents: list[dict[str, Any]]) -> dict[str, list[tuple[i
             settings = " ".join(part for part in (row.get("solver"), row.get("passivity"))
                                 if part not in (None, "task", "tank", "none"))
             label = " ".join(part for part in (row["task"], row["engine"], settings, "on",
-                                               where(document["device"], row["engine"])) if part)
+                                               where(document["device"], row["engine"]), dated(document)) if part)
             curves.setdefault(label, []).append((row["batch"], row["physics_steps_per_second"]))
     return {label: sorted(points) for label, points in curves.items()}
 
@@ -82,7 +87,8 @@ def sweep_curves(documents: list[dict[str, Any]]) -> dict[str, list[tuple[int, f
     """`label -> [(number of searches, s per ES iteration)]`, one curve per device, task and engine."""
     curves: dict[str, list[tuple[int, float]]] = {}
     for document in documents:
-        label = f"{document['task']} {document['backend']} on {where(document['device'], document['backend'])}"
+        label = " ".join(part for part in (document["task"], document["backend"], "on",
+                                           where(document["device"], document["backend"]), dated(document)) if part)
         for row in document["rows"]:
             seconds = iteration_seconds(row)
             if seconds is not None:
@@ -103,7 +109,7 @@ def plot(throughput: dict[str, list[tuple[int, float]]], sweeps: dict[str, list[
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, (rate_axis, sweep_axis) = plt.subplots(1, 2, figsize=(12, 4.6))
+    figure, (rate_axis, sweep_axis) = plt.subplots(1, 2, figsize=(13, 7.5))
     for axis, curves in ((rate_axis, throughput), (sweep_axis, sweeps)):
         for index, (label, measured) in enumerate(sorted(curves.items())):
             points = medians(measured)
@@ -111,8 +117,8 @@ def plot(throughput: dict[str, list[tuple[int, float]]], sweeps: dict[str, list[
             axis.plot([p[0] for p in points], [p[1] for p in points], marker=marker, label=label,
                       color=f"C{index % 10}", linestyle="-" if index < 10 else "--")
         axis.grid(True, which="both", alpha=0.3)
-        if axis.lines:
-            axis.legend(fontsize=7)
+        if axis.lines:  # below the panel, where it hides no curve
+            axis.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2)
     rate_axis.set(xscale="log", yscale="log", xlabel="rollouts in the batch", ylabel="physics steps/s",
                   title="one rollout of the whole batch")
     sweep_axis.set(xscale="log", yscale="log", xlabel="independent searches in one program (15 rollouts each)",

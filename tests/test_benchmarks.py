@@ -241,13 +241,13 @@ def test_the_scaling_figure_labels_each_curve_with_where_it_ran_and_refuses_othe
     sweep = {"device": "cpu: cpu x1 (x86_64), 2 CPU cores", "task": "block_task2", "backend": "native",
              "rows": [{"num_seeds": 1, "phases": {"ask": 0.01, "rollouts": 0.04}},
                       {"num_seeds": 64, "phases": {"ask": 0.2, "rollouts": 2.5}, "whole": {"iteration_s": 2.6}}]}
-    (tmp_path / "throughput.json").write_text(json.dumps({"device": gpu, "rows": rows}))
+    (tmp_path / "throughput.json").write_text(json.dumps({"device": gpu, "date": "2026-12-15", "rows": rows}))
     (tmp_path / "sweep.json").write_text(json.dumps(sweep))
     scaling.main(["--throughput", str(tmp_path / "throughput.json"), "--sweeps", str(tmp_path / "sweep.json"),
                   "--out", str(tmp_path / "scaling.png")])
     printed = capsys.readouterr().out
-    assert "block_task2 warp on H100 80GB HBM3: 1024 -> 1.5e+06, 16384 -> 1.5e+07" in printed
-    assert "block_task2 native on 16 CPU cores: 1024 -> 1e+06" in printed  # the host's cores, on a GPU machine
+    assert "block_task2 warp on H100 80GB HBM3 (2026-12-15): 1024 -> 1.5e+06, 16384 -> 1.5e+07" in printed
+    assert "block_task2 native on 16 CPU cores (2026-12-15): 1024 -> 1e+06" in printed  # the host's, on a GPU machine
     assert "mjx" not in printed  # a skipped row draws nothing
     assert "block_task2 native on 2 CPU cores: 1 -> 0.05, 64 -> 2.6" in printed  # phases' sum, else the whole run's
     assert (tmp_path / "scaling.png").stat().st_size > 0
