@@ -258,3 +258,17 @@ def test_the_scaling_figure_labels_each_curve_with_where_it_ran_and_refuses_othe
         with pytest.raises(SystemExit) as stopped:
             scaling.main(arguments)
         assert stopped.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_checkpoint_cost_saves_the_trainers_state_both_ways_and_n_arrays(tmp_path):
+    from benchmarks import checkpoint_cost
+
+    checkpoint_cost.main(["--arrays", "1", "3", "--repeats", "1", "--out", str(tmp_path)])
+    document = json.loads((tmp_path / "checkpoint_cost.json").read_text())
+    state = document["search_state"]
+    assert state["arrays"] > 10 and state["trainer_s"] > 0 and state["device_arrays_s"] > 0
+    assert [row["arrays"] for row in document["rows"]] == [1, 3] and all(row["save_s"] > 0 for row in document["rows"])
+    assert "| 3 |" in (tmp_path / "checkpoint_cost.md").read_text()
+    with pytest.raises(SystemExit) as stopped:
+        checkpoint_cost.main(["--arrays", "0"])
+    assert stopped.value.code == 2
