@@ -54,9 +54,10 @@ def where(device: str, engine: str) -> str:
     return rest.split(" x")[0].removeprefix("NVIDIA ")
 
 
-def dated(document: dict[str, Any]) -> str:
-    """`(2026-12-15)`, the day the file was measured, so that runs of different days stay apart."""
-    return f"({document['date']})" if document.get("date") else ""
+def curve_label(document: dict[str, Any], task: str, engine: str, settings: str = "") -> str:
+    """`block_task2 warp on H100 80GB HBM3 (2026-12-15)`: the day keeps runs of different days apart."""
+    day = f"({document['date']})" if document.get("date") else ""
+    return " ".join(part for part in (task, engine, settings, "on", where(document["device"], engine), day) if part)
 
 
 def throughput_curves(documents: list[dict[str, Any]]) -> dict[str, list[tuple[int, float]]]:
@@ -68,8 +69,7 @@ def throughput_curves(documents: list[dict[str, Any]]) -> dict[str, list[tuple[i
                 continue
             settings = " ".join(part for part in (row.get("solver"), row.get("passivity"))
                                 if part not in (None, "task", "tank", "none"))
-            label = " ".join(part for part in (row["task"], row["engine"], settings, "on",
-                                               where(document["device"], row["engine"]), dated(document)) if part)
+            label = curve_label(document, row["task"], row["engine"], settings)
             curves.setdefault(label, []).append((row["batch"], row["physics_steps_per_second"]))
     return {label: sorted(points) for label, points in curves.items()}
 
@@ -87,8 +87,7 @@ def sweep_curves(documents: list[dict[str, Any]]) -> dict[str, list[tuple[int, f
     """`label -> [(number of searches, s per ES iteration)]`, one curve per device, task and engine."""
     curves: dict[str, list[tuple[int, float]]] = {}
     for document in documents:
-        label = " ".join(part for part in (document["task"], document["backend"], "on",
-                                           where(document["device"], document["backend"]), dated(document)) if part)
+        label = curve_label(document, document["task"], document["backend"])
         for row in document["rows"]:
             seconds = iteration_seconds(row)
             if seconds is not None:
