@@ -12,9 +12,8 @@ Writes `checkpoint_cost.json` (with the device and versions) and `checkpoint_cos
 """
 
 import argparse
-import statistics
+import itertools
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from benchmarks.training_runs import machine, write_outputs
+from benchmarks.training_runs import machine, timed, write_outputs
 from imogic_jax.cli.train import compose_config
 from imogic_jax.runtime import configure_runtime
 from imogic_jax.training.checkpoint import Checkpointer
@@ -34,17 +33,16 @@ def median_save(directory: Path, state: Any, meta: dict[str, Any] | None, repeat
     items = ("state",) if meta is None else ("state", "meta")
     manager = ocp.CheckpointManager(directory, item_names=items, options=ocp.CheckpointManagerOptions(
         max_to_keep=3, enable_async_checkpointing=False))
-    times = []
-    for step in range(repeats + 1):
-        started = time.perf_counter()
-        args = {"state": ocp.args.StandardSave(state)}
-        if meta is not None:
-            args["meta"] = ocp.args.JsonSave(meta)
-        manager.save(step, args=ocp.args.Composite(**args))
+    args = {"state": ocp.args.StandardSave(state), **({} if meta is None else {"meta": ocp.args.JsonSave(meta)})}
+    steps = itertools.count()
+
+    def save() -> None:
+        manager.save(next(steps), args=ocp.args.Composite(**args))
         manager.wait_until_finished()
-        times.append(time.perf_counter() - started)
+
+    seconds = timed(save, repeats)["median_s"]
     manager.close()
-    return statistics.median(times[1:])
+    return seconds
 
 
 def search_state_saves(directory: Path, repeats: int) -> dict[str, Any]:
@@ -55,13 +53,10 @@ def search_state_saves(directory: Path, repeats: int) -> dict[str, Any]:
         state = trainer.fresh_state()
         meta = trainer.meta(state)
         checkpointer = Checkpointer(directory / "trainer", keep=3)
-        times = []
-        for iteration in range(repeats + 1):
-            started = time.perf_counter()
-            checkpointer.save(iteration, state, meta)
-            times.append(time.perf_counter() - started)
+        iterations = itertools.count()
+        trainer_s = timed(lambda: checkpointer.save(next(iterations), state, meta), repeats)["median_s"]
         checkpointer.close()
-        return {"arrays": len(jax.tree.leaves(state)), "trainer_s": statistics.median(times[1:]),
+        return {"arrays": len(jax.tree.leaves(state)), "trainer_s": trainer_s,
                 "device_arrays_s": median_save(directory / "device", state, meta, repeats)}
     finally:
         trainer.close()
