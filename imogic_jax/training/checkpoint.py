@@ -48,9 +48,10 @@ class Checkpointer:
         """Writes checkpoint `iteration`: `state` (a pytree) and the JSON `meta` (process 0 only)."""
         if self._manager is None:
             return
-        # As host arrays: orbax's NumPy handler writes the same arrays without the device arrays'
-        # sharding metadata, some 35 ms sooner a save of the 27-array search state, and `restore`
-        # reads them as it reads device arrays saved by earlier versions.
+        # As host arrays (a no-op for a caller that already holds them): orbax's NumPy handler
+        # writes the same arrays without the device arrays' sharding metadata, 10-40 ms sooner a
+        # save of the 27-array search state (benchmarks.checkpoint_cost), and `restore` reads them
+        # as it reads the device arrays that earlier versions saved.
         self._manager.save(
             iteration,
             args=ocp.args.Composite(
