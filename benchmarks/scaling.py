@@ -9,9 +9,10 @@ Left: physics steps/s against the rollouts in the batch (the `throughput.json` f
 `benchmarks.throughput`). Right: seconds per ES iteration against the number of independent
 paper-scale searches in one program (the `sweep.json` files of `benchmarks.sweep_scale`: the
 whole training's median later iteration where it ran, else the sum of its phases). It measures
-nothing itself. Each curve is labelled with where it ran (the GPU's name for the MJX and Warp
-engines, the host's CPU cores for the native engines and the hand-written MuJoCo loops, on a GPU
-machine too) and the day it was measured.
+nothing itself. Each curve is labelled with where it ran and the day it was measured: the GPU's
+name for the MJX and Warp engines; the host's CPU cores for the native engine and the
+hand-written MuJoCo loops (on a GPU machine, the cores beside that GPU); and for the native loop
+on a GPU machine the host's cores with the GPU that runs its jitted control step.
 """
 
 import argparse
@@ -20,8 +21,9 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-HOST_ENGINES = ("native", "native_loop", "mj_step", "batch")  # they run on the host's cores
-TASK_MARKERS = {"block_task1": "s", "block_task2": "o", "block_task3": "D", "peg_in_hole": "^"}
+HOST_ENGINES = ("native", "mj_step", "batch")  # they run on the host's cores alone
+TASK_STYLES = {"block_task1": ("s", ":"), "block_task2": ("o", "-"), "block_task3": ("D", "-."),
+               "peg_in_hole": ("^", "--")}  # marker and line per task; the colour is the engine and device
 
 
 class ScalingInputError(ValueError):
@@ -42,16 +44,22 @@ def read_document(path: Path, producer: str, required: tuple[str, ...]) -> dict[
 
 
 def where(device: str, engine: str) -> str:
-    """`H100 80GB HBM3` for a GPU engine, `16 CPU cores` for a host one; from the JSON's `device`.
+    """Where `engine` ran, from the JSON's `device`: `H100 80GB HBM3`, `16 CPU cores`, or both.
 
     `device` is `benchmarks.training_runs.machine`'s text, e.g. `gpu: NVIDIA H100 80GB HBM3 x1
-    (x86_64), 16 CPU cores` or `cpu: cpu x1 (x86_64), 2 CPU cores`.
+    (x86_64), 16 CPU cores` or `cpu: cpu x1 (x86_64), 2 CPU cores`. On a GPU machine a host
+    engine runs on `16 CPU cores beside H100 80GB HBM3`; the native loop's physics runs on those
+    cores and its control step on JAX's default device, the GPU: `16 CPU cores, control step on
+    H100 80GB HBM3`.
     """
     platform, _, rest = device.partition(": ")
     cores = rest.rpartition(", ")[2]
-    if platform == "cpu" or engine in HOST_ENGINES:
+    gpu = rest.split(" x")[0].removeprefix("NVIDIA ")
+    if platform == "cpu":
         return cores
-    return rest.split(" x")[0].removeprefix("NVIDIA ")
+    if engine in HOST_ENGINES:
+        return f"{cores} beside {gpu}"
+    return f"{cores}, control step on {gpu}" if engine == "native_loop" else gpu
 
 
 def curve_label(document: dict[str, Any], task: str, engine: str, settings: str = "") -> str:
@@ -102,27 +110,45 @@ def medians(points: list[tuple[int, float]]) -> list[tuple[int, float]]:
 
 def plot(throughput: dict[str, list[tuple[int, float]]], sweeps: dict[str, list[tuple[int, float]]],
          path: Path) -> None:
-    """The two panels, log-log, into `path` (PNG); where a curve has several points at one x, their median."""
+    """The two panels, log-log, into `path` (PNG); where a curve has several points at one x, their median.
+
+    A curve's colour names its engine, device and day, the same in both panels; its marker and
+    line name its task. Two legends below the panels say which is which.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
-    figure, (rate_axis, sweep_axis) = plt.subplots(1, 2, figsize=(13, 7.5))
+    def split(label: str) -> tuple[str, str]:  # (task, engine on device (day))
+        task, _, rest = label.partition(" ")
+        return task, rest
+
+    palette = plt.get_cmap("tab20")
+    shades = [palette(i) for i in (*range(0, 20, 2), *range(1, 20, 2))]  # the ten dark ones first
+    colours = {key: shades[index % 20] for index, key in
+               enumerate(sorted({split(label)[1] for label in (*throughput, *sweeps)}))}
+    figure, (rate_axis, sweep_axis) = plt.subplots(1, 2, figsize=(14, 9), layout="constrained")
     for axis, curves in ((rate_axis, throughput), (sweep_axis, sweeps)):
-        for index, (label, measured) in enumerate(sorted(curves.items())):
+        for label, measured in sorted(curves.items()):
             points = medians(measured)
-            marker = next((m for task, m in TASK_MARKERS.items() if label.startswith(task)), "o")
-            axis.plot([p[0] for p in points], [p[1] for p in points], marker=marker, label=label,
-                      color=f"C{index % 10}", linestyle="-" if index < 10 else "--")
+            task, key = split(label)
+            marker, line = TASK_STYLES.get(task, ("o", "-"))
+            axis.plot([p[0] for p in points], [p[1] for p in points], marker=marker, linestyle=line,
+                      color=colours[key])
         axis.grid(True, which="both", alpha=0.3)
-        if axis.lines:  # below the panel, where it hides no curve
-            axis.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2)
     rate_axis.set(xscale="log", yscale="log", xlabel="rollouts in the batch", ylabel="physics steps/s",
                   title="one rollout of the whole batch")
     sweep_axis.set(xscale="log", yscale="log", xlabel="independent searches in one program (15 rollouts each)",
                    ylabel="s per ES iteration", title="paper-scale searches side by side")
-    figure.tight_layout()
+    tasks = sorted({split(label)[0] for label in (*throughput, *sweeps)})
+    task_handles = [Line2D([], [], color="black", marker=TASK_STYLES.get(task, ("o", "-"))[0],
+                           linestyle=TASK_STYLES.get(task, ("o", "-"))[1]) for task in tasks]
+    colour_handles = [Line2D([], [], color=colour, linewidth=4) for colour in colours.values()]
+    figure.legend(task_handles, tasks, loc="outside lower left", fontsize=8, title="task")
+    figure.legend(colour_handles, list(colours), loc="outside lower center", ncol=2, fontsize=8,
+                  title="engine, where it ran, day")
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=120)
     plt.close(figure)
@@ -143,8 +169,9 @@ def main(argv: list[str] | None = None) -> None:
     except ScalingInputError as error:
         parser.error(str(error))
     plot(throughput, sweeps, args.out)
-    for label, points in {**throughput, **sweeps}.items():
-        print(f"{label}: " + ", ".join(f"{x} -> {y:.3g}" for x, y in points))
+    for panel, curves in (("physics steps/s", throughput), ("s per ES iteration", sweeps)):
+        for label, points in curves.items():
+            print(f"{panel}, {label}: " + ", ".join(f"{x} -> {y:.3g}" for x, y in points))
     print(f"wrote {args.out}")
 
 

@@ -236,20 +236,29 @@ def test_the_scaling_figure_labels_each_curve_with_where_it_ran_and_refuses_othe
     gpu = "gpu: NVIDIA H100 80GB HBM3 x1 (x86_64), 16 CPU cores"
     rows = [{"task": "block_task2", "engine": engine, "solver": "task", "passivity": "tank", "batch": batch,
              "physics_steps_per_second": rate, "skipped": None}
-            for engine, batch, rate in (("warp", 1024, 1.5e6), ("warp", 16384, 1.5e7), ("native", 1024, 1e6))]
+            for engine, batch, rate in (("warp", 1024, 1.5e6), ("warp", 16384, 1.5e7), ("native", 1024, 1e6),
+                                        ("native_loop", 1024, 2e6))]
     rows.append({"task": "block_task2", "engine": "mjx", "solver": "task", "batch": 65536, "skipped": "no GPU"})
     sweep = {"device": "cpu: cpu x1 (x86_64), 2 CPU cores", "task": "block_task2", "backend": "native",
              "rows": [{"num_seeds": 1, "phases": {"ask": 0.01, "rollouts": 0.04}},
                       {"num_seeds": 64, "phases": {"ask": 0.2, "rollouts": 2.5}, "whole": {"iteration_s": 2.6}}]}
+    gpu_sweep = {"device": gpu, "date": "2026-12-15", "task": "block_task2", "backend": "warp",
+                 "rows": [{"num_seeds": 1024, "phases": {"rollouts": 0.7}}]}
     (tmp_path / "throughput.json").write_text(json.dumps({"device": gpu, "date": "2026-12-15", "rows": rows}))
     (tmp_path / "sweep.json").write_text(json.dumps(sweep))
-    scaling.main(["--throughput", str(tmp_path / "throughput.json"), "--sweeps", str(tmp_path / "sweep.json"),
+    (tmp_path / "gpu_sweep.json").write_text(json.dumps(gpu_sweep))
+    scaling.main(["--throughput", str(tmp_path / "throughput.json"),
+                  "--sweeps", str(tmp_path / "sweep.json"), str(tmp_path / "gpu_sweep.json"),
                   "--out", str(tmp_path / "scaling.png")])
     printed = capsys.readouterr().out
-    assert "block_task2 warp on H100 80GB HBM3 (2026-12-15): 1024 -> 1.5e+06, 16384 -> 1.5e+07" in printed
-    assert "block_task2 native on 16 CPU cores (2026-12-15): 1024 -> 1e+06" in printed  # the host's, on a GPU machine
+    assert "physics steps/s, block_task2 warp on H100 80GB HBM3 (2026-12-15): 1024 -> 1.5e+06, 16384 -> 1.5e+07" \
+        in printed
+    assert "block_task2 native on 16 CPU cores beside H100 80GB HBM3 (2026-12-15): 1024 -> 1e+06" in printed
+    assert "native_loop on 16 CPU cores, control step on H100 80GB HBM3 (2026-12-15): 1024 -> 2e+06" in printed
     assert "mjx" not in printed  # a skipped row draws nothing
-    assert "block_task2 native on 2 CPU cores: 1 -> 0.05, 64 -> 2.6" in printed  # phases' sum, else the whole run's
+    assert "s per ES iteration, block_task2 native on 2 CPU cores: 1 -> 0.05, 64 -> 2.6" in printed  # phases' sum,
+    # else the whole run's; and a sweep whose label is a throughput curve's is printed too
+    assert "s per ES iteration, block_task2 warp on H100 80GB HBM3 (2026-12-15): 1024 -> 0.7" in printed
     assert (tmp_path / "scaling.png").stat().st_size > 0
     assert scaling.medians([(1024, 2.0), (16, 1.0), (1024, 4.0)]) == [(16, 1.0), (1024, 3.0)]  # a row measured twice
     for arguments, message in ((["--sweeps", str(tmp_path / "throughput.json")], "has no task, backend"),
