@@ -14,9 +14,9 @@ def resolve_backend(backend: str) -> str:
     (`python -m benchmarks.throughput`, BENCHMARKS.md; the 2-core development machine): block
     Task 2 1.4e5 against 5.0e4 physics steps/s at 15 rollouts and 2.6e5 against 2.8e4 at 64,
     the peg 8.1e4 against 3.0e3 at 15. On an H100 the Warp engine is the fastest at every batch
-    size measured (BENCHMARKS.md): block Task 2 1.5e7 physics steps/s at 16384 rollouts against
-    6.1e6 on MJX and 2.3e6 on the native engine over the host's 16 cores; the peg 1.7e6 at 4096
-    against 4.7e5 and 4.5e5.
+    size measured (BENCHMARKS.md): block Task 2 2.65e7 physics steps/s at 16384 rollouts against
+    2.7e6 for `native_loop` and 9.9e5 for `native` over the host's 16 cores (2026-12-24); MJX
+    was 0.4x Warp there on 2026-12-15 (6.1e6 against 1.5e7), the peg 4.7e5 against 1.7e6 at 4096.
 
     Args:
         backend: one of `BACKENDS`.
