@@ -30,13 +30,21 @@ def test_the_quick_run_measures_every_engine_and_baseline_and_writes_its_outputs
     assert (tmp_path / "throughput.png").stat().st_size > 0
 
 
-def test_bad_arguments_name_what_is_allowed():
+def refused(main, arguments: list[str], capsys) -> str:
+    """What `main(arguments)` wrote to stderr as it stopped with argparse's usage error (exit 2)."""
+    with pytest.raises(SystemExit) as stopped:
+        main(arguments)
+    assert stopped.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_bad_arguments_name_what_is_allowed(capsys):
+    from benchmarks import throughput
+
     for arguments, message in ((["--batch", "0"], "must be an integer >= 1, got 0"),
                                (["--tasks", "block_task9"], "invalid choice: 'block_task9'"),
                                (["--engines", "jax"], "invalid choice: 'jax'")):
-        result = subprocess.run([sys.executable, "-m", "benchmarks.throughput", *arguments], cwd=REPO,
-                                capture_output=True, text=True, timeout=60)
-        assert result.returncode == 2 and message in result.stderr, result.stderr
+        assert message in refused(throughput.main, arguments, capsys)
 
 
 def test_the_peg_geometry_variants_change_only_the_peg():
@@ -117,12 +125,10 @@ def test_the_loop_overhead_runs_the_trainers_loop_with_a_stand_in_engine(tmp_pat
 def test_the_loop_overhead_refuses_a_single_iteration(capsys):
     from benchmarks import loop_overhead
 
-    with pytest.raises(SystemExit):
-        loop_overhead.main(["--iterations", "1"])
-    assert "--iterations >= 2" in capsys.readouterr().err
+    assert "--iterations >= 2" in refused(loop_overhead.main, ["--iterations", "1"], capsys)
 
 
-def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(tmp_path):
+def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(tmp_path, capsys):
     # On this CPU MuJoCo Warp runs its CPU kernels uncaptured.
     arguments = ["--rollout-batch", "2", "--horizon", "1", "--worlds", "2", "--steps", "1", "--repeats", "1",
                  "--solver", "task", "--graph-cache-max", "64", "--trace", str(tmp_path / "trace"), "--top", "3",
@@ -151,12 +157,11 @@ def test_warp_physics_times_the_rollout_against_its_physics_and_the_step_alone(t
     assert all(row["ms"] > 0 for row in stages["stages"]) and stages["step_ms"] > 0
     assert "| the whole step |" in (tmp_path / "warp_physics.md").read_text()
     assert "| 2 | task |" in (tmp_path / "warp_physics.md").read_text()
-    bad = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", "--worlds", "0"], cwd=REPO,
-                         capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "must be an integer >= 1, got 0" in bad.stderr, bad.stderr
-    late = subprocess.run([sys.executable, "-m", "benchmarks.warp_physics", "--horizon", "4", "--state-steps", "5"],
-                          cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert late.returncode == 2 and "at most the horizon (4), got 5" in late.stderr, late.stderr
+    from benchmarks import warp_physics
+
+    assert "must be an integer >= 1, got 0" in refused(warp_physics.main, ["--worlds", "0"], capsys)
+    assert "at most the horizon (4), got 5" in refused(warp_physics.main, ["--horizon", "4", "--state-steps", "5"],
+                                                       capsys)
 
 
 def test_the_control_step_is_timed_alone_and_its_trace_lists_its_operations(tmp_path, capsys):
@@ -172,9 +177,7 @@ def test_the_control_step_is_timed_alone_and_its_trace_lists_its_operations(tmp_
     assert sum(us for _count, us in operations.values()) > 0
     table = (tmp_path / "control_step.md").read_text()
     assert "| 2 | 3 |" in table and f"### {control_step.TRACE_PHASE}:" in table
-    with pytest.raises(SystemExit):
-        control_step.main(["--batch", "0"])
-    assert "must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert "must be an integer >= 1, got 0" in refused(control_step.main, ["--batch", "0"], capsys)
 
 
 def test_the_step_dispatch_times_each_design_and_counts_the_steps_equations(tmp_path, capsys):
@@ -205,9 +208,7 @@ def test_the_step_dispatch_times_each_design_and_counts_the_steps_equations(tmp_
     for key in ("loop_calls_whose_gate_acted", "scan_steps_whose_gate_acted"):
         assert step["common_path"][key] == 0 and step["fallback_every_step"][key] == step["calls"], step
     assert "| (a) NumPy twin, ESTIMATE: arithmetic |" in (tmp_path / "step_dispatch.md").read_text()
-    with pytest.raises(SystemExit):
-        step_dispatch.main(["--num-rollouts", "0"])
-    assert "must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert "must be an integer >= 1, got 0" in refused(step_dispatch.main, ["--num-rollouts", "0"], capsys)
 
 
 def test_the_step_dispatch_counts_a_conds_branches_apart_and_looks_into_nested_programs():
@@ -264,12 +265,10 @@ def test_the_scaling_figure_labels_each_curve_with_where_it_ran_and_refuses_othe
     for arguments, message in ((["--sweeps", str(tmp_path / "throughput.json")], "has no task, backend"),
                                (["--throughput", str(tmp_path / "absent.json")], "cannot be read as JSON"),
                                ([], "give at least one --throughput or --sweeps file")):
-        with pytest.raises(SystemExit) as stopped:
-            scaling.main(arguments)
-        assert stopped.value.code == 2 and message in capsys.readouterr().err
+        assert message in refused(scaling.main, arguments, capsys)
 
 
-def test_the_checkpoint_cost_saves_the_trainers_state_both_ways_and_n_arrays(tmp_path):
+def test_the_checkpoint_cost_saves_the_trainers_state_both_ways_and_n_arrays(tmp_path, capsys):
     from benchmarks import checkpoint_cost
 
     checkpoint_cost.main(["--arrays", "1", "3", "--repeats", "1", "--out", str(tmp_path)])
@@ -278,6 +277,4 @@ def test_the_checkpoint_cost_saves_the_trainers_state_both_ways_and_n_arrays(tmp
     assert state["arrays"] > 10 and state["trainer_s"] > 0 and state["device_arrays_s"] > 0
     assert [row["arrays"] for row in document["rows"]] == [1, 3] and all(row["save_s"] > 0 for row in document["rows"])
     assert "| 3 |" in (tmp_path / "checkpoint_cost.md").read_text()
-    with pytest.raises(SystemExit) as stopped:
-        checkpoint_cost.main(["--arrays", "0"])
-    assert stopped.value.code == 2
+    assert "--arrays and --repeats must be integers >= 1" in refused(checkpoint_cost.main, ["--arrays", "0"], capsys)

@@ -277,14 +277,16 @@ def linear_algebra(request, monkeypatch):
     return request.param
 
 
+@pytest.mark.usefixtures("linear_algebra")
 @pytest.mark.parametrize("dim", [2, 3, 6])
-def test_the_certificate_never_certifies_an_unstable_held_loop(dim, linear_algebra):
+def test_the_certificate_never_certifies_an_unstable_held_loop(dim):
     """Over random sets (spanning stiffnesses 1-5000 N/m, dampings 0.1-300 N s/m, masses
     0.5-20 kg, half of them near the edge of the certified set): every certified set has held
     radius < 1 on both sides of the goal, with the exact hold and with MuJoCo's substeps, at the
-    period it is certified for and below (a certificate at 2 T covers 2 T). With an accelerator's
-    linear algebra the certificate is jitted, as the sampler runs it there (JAX's float32)."""
-    certificate = jax.jit(hold.certificate) if linear_algebra == "accelerator" else hold.certificate
+    period it is certified for and below (a certificate at 2 T covers 2 T). The certificate is
+    jitted, as the sampler runs it (JAX's float32); the eager call, as a checkpoint's load runs
+    it, gives the same ratios (test_the_certificate_is_the_same_in_jax_float32_and_numpy_float64)."""
+    certificate = jax.jit(hold.certificate)
     rng = np.random.default_rng(dim)
     certified = 0
     for trial in range(1000):
@@ -314,8 +316,11 @@ def test_the_certificate_is_the_same_in_jax_float32_and_numpy_float64():
     spec64 = hold.HoldSpec(*(np.asarray(leaf, np.float64) for leaf in spec))
     for index, member in enumerate(params):
         numpy_result = hold.certificate(member, spec64)
+        eager_result = hold.certificate(jax.tree.map(lambda leaf: jnp.asarray(leaf, jnp.float32), member), spec)
         for name in ("kappa", "local_ratio", "local_kappa"):
             np.testing.assert_allclose(getattr(jax_result, name)[index], getattr(numpy_result, name), rtol=1e-4)
+            np.testing.assert_allclose(getattr(jax_result, name)[index], getattr(eager_result, name), rtol=1e-5)
+        assert bool(eager_result.certified) == bool(jax_result.certified[index])
         agree = bool(jax_result.certified[index]) == bool(numpy_result.certified)
         close = any(abs(float(getattr(numpy_result, n)) - 1 + hold.CERTIFICATE_TOLERANCE) < 1e-4
                     for n in ("kappa", "local_ratio", "local_kappa"))

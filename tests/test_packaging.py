@@ -7,7 +7,6 @@ import dataclasses
 import subprocess
 import sys
 import tomllib
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -82,11 +81,35 @@ def test_importing_the_package_loads_no_heavy_dependency():
     assert heavy.strip() == "[]" and float(elapsed) < 1.0, result.stdout
 
 
+# Imports each module given in a child forked from an interpreter that holds no imogic_jax module,
+# only the third-party packages that nearly every module needs (about 1 s of the 1.3 s that an
+# interpreter of its own would cost each of the 70 modules); prints a module's error, or nothing.
+IMPORT_EACH_IN_A_FORK = """
+import os, sys, traceback
+import jax, mujoco, numpy
+assert not [name for name in sys.modules if name.startswith("imogic_jax")]
+for module in sys.argv[1:]:
+    read, write = os.pipe()
+    if os.fork() == 0:
+        os.close(read)
+        try:
+            __import__(module)
+        except BaseException:
+            os.write(write, f"{module}: {traceback.format_exc().strip().splitlines()[-1]}\\n".encode())
+            os._exit(1)
+        os._exit(0)
+    os.close(write)
+    with os.fdopen(read) as errors:
+        sys.stdout.write(errors.read())
+    os.wait()
+"""
+
+
 def test_every_module_imports_on_its_own_in_a_fresh_interpreter():
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        results = dict(zip(MODULES, pool.map(lambda module: run_python(f"import {module}"), MODULES), strict=True))
-    failed = {module: result.stderr.strip().splitlines()[-1] for module, result in results.items() if result.returncode}
-    assert not failed, failed
+    result = subprocess.run([sys.executable, "-c", IMPORT_EACH_IN_A_FORK, *MODULES], cwd=REPO, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert not result.stdout, result.stdout
 
 
 def test_imports_only_point_down():
