@@ -26,6 +26,11 @@ TASK_STYLES = {"block_task1": ("s", ":"), "block_task2": ("o", "-"), "block_task
                "peg_in_hole": ("^", "--")}  # marker and line per task; the colour is the engine and device
 
 
+def task_style(task: str) -> tuple[str, str]:
+    """The task's (marker, line style); a circle and a solid line for a task not in TASK_STYLES."""
+    return TASK_STYLES.get(task, ("o", "-"))
+
+
 class ScalingInputError(ValueError):
     """A file that is not a benchmark's JSON of the expected kind."""
 
@@ -134,7 +139,7 @@ def plot(throughput: dict[str, list[tuple[int, float]]], sweeps: dict[str, list[
         for label, measured in sorted(curves.items()):
             points = medians(measured)
             task, key = split(label)
-            marker, line = TASK_STYLES.get(task, ("o", "-"))
+            marker, line = task_style(task)
             axis.plot([p[0] for p in points], [p[1] for p in points], marker=marker, linestyle=line,
                       color=colours[key])
         axis.grid(True, which="both", alpha=0.3)
@@ -143,8 +148,8 @@ def plot(throughput: dict[str, list[tuple[int, float]]], sweeps: dict[str, list[
     sweep_axis.set(xscale="log", yscale="log", xlabel="independent searches in one program (15 rollouts each)",
                    ylabel="s per ES iteration", title="paper-scale searches side by side")
     tasks = sorted({split(label)[0] for label in (*throughput, *sweeps)})
-    task_handles = [Line2D([], [], color="black", marker=TASK_STYLES.get(task, ("o", "-"))[0],
-                           linestyle=TASK_STYLES.get(task, ("o", "-"))[1]) for task in tasks]
+    task_handles = [Line2D([], [], color="black", marker=task_style(task)[0], linestyle=task_style(task)[1])
+                    for task in tasks]
     colour_handles = [Line2D([], [], color=colour, linewidth=4) for colour in colours.values()]
     figure.legend(task_handles, tasks, loc="outside lower left", fontsize=8, title="task")
     figure.legend(colour_handles, list(colours), loc="outside lower center", ncol=2, fontsize=8,
