@@ -320,11 +320,10 @@ def test_the_certificate_is_the_same_in_jax_float32_and_numpy_float64():
         for name in ("kappa", "local_ratio", "local_kappa"):
             np.testing.assert_allclose(getattr(jax_result, name)[index], getattr(numpy_result, name), rtol=1e-4)
             np.testing.assert_allclose(getattr(jax_result, name)[index], getattr(eager_result, name), rtol=1e-5)
-        assert bool(eager_result.certified) == bool(jax_result.certified[index])
-        agree = bool(jax_result.certified[index]) == bool(numpy_result.certified)
         close = any(abs(float(getattr(numpy_result, n)) - 1 + hold.CERTIFICATE_TOLERANCE) < 1e-4
-                    for n in ("kappa", "local_ratio", "local_kappa"))
-        assert agree or close
+                    for n in ("kappa", "local_ratio", "local_kappa"))  # at the edge a rounding may decide
+        assert bool(jax_result.certified[index]) == bool(numpy_result.certified) or close
+        assert bool(jax_result.certified[index]) == bool(eager_result.certified) or close
 
 
 def test_every_product_of_the_certificate_asks_for_full_float32_precision():

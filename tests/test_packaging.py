@@ -83,7 +83,7 @@ def test_importing_the_package_loads_no_heavy_dependency():
 
 # Imports each module given in a child forked from an interpreter that holds no imogic_jax module,
 # only the third-party packages that nearly every module needs (about 1 s of the 1.3 s that an
-# interpreter of its own would cost each of the 70 modules); prints a module's error, or nothing.
+# interpreter of its own would cost each module); prints each module's error, or nothing.
 IMPORT_EACH_IN_A_FORK = """
 import os, sys, traceback
 import jax, mujoco, numpy
